@@ -1,0 +1,37 @@
+"""Atomic file writes: write to a temporary file beside the target, then rename."""
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+__all__ = ["atomic_path"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
+
+    A failure (or a kill) inside the block leaves ``path`` as it was: either absent or the
+    previous complete file. The temporary file is removed on failure.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The final destination.
+
+    Yields
+    ------
+    pathlib.Path
+        Where to write. It lives in the destination's directory, so the rename is atomic.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

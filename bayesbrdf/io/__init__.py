@@ -1,0 +1,1 @@
+"""Data sources: MERL ``.binary`` files, neural reconstructions and synthetic materials."""
