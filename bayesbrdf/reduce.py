@@ -169,8 +169,11 @@ def reduce_table(
     Returns
     -------
     Reduced
-        See :class:`Reduced`. Noise model: per cell, ``s²_cell`` is the mean of ``d²/2``
-        over its ``n_pairs`` mirror pairs; the channel's pool ``s²_pool`` is the mean of
+        See :class:`Reduced`. ``var`` is the population variance (divided by ``count``).
+        ``settings["var_threshold"]`` is inf for a channel with no eligible cell.
+
+        Noise model: per cell, ``s²_cell`` is the mean of ``d²/2`` over its ``n_pairs``
+        mirror pairs; the channel's pool ``s²_pool`` is the mean of
         ``d²/2`` over all pairs of its ``valid`` cells (``noise_level = sqrt(s²_pool)``);
         ``sigma_bin² = (n_pairs s²_cell + n0 s²_pool) / (n_pairs + n0)`` with
         ``n0 = SHRINK_N0 = 10`` (a cell with few pairs leans on the pool);

@@ -7,6 +7,7 @@ import numpy as np
 from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.cli.output import emit
 from bayesbrdf.io.table import CHANNELS, BRDFTable
+from bayesbrdf.reduce import reduce_table
 
 __all__ = ["HELP", "add_arguments", "info_payload", "run"]
 
@@ -37,8 +38,6 @@ def info_payload(spec: str, table: BRDFTable) -> dict:
         ``log(ρ + ε)`` over the reduction's valid cells; None when no mirror pair exists);
         ``empty_channels`` lists the channels with no valid sample.
     """
-    from bayesbrdf.reduce import reduce_table
-
     reduced = reduce_table(table)
     n_valid = np.count_nonzero(table.mask.reshape(-1, len(CHANNELS)), axis=0)
     fraction = table.valid_fraction()
