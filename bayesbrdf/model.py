@@ -243,22 +243,32 @@ class ModelSpec:
                 f"{where}: unknown parameter {unknown[0]!r} for model {self.name} "
                 f"with fresnel {self.fresnel}; expected {', '.join(self.parameter_names)}"
             )
+        bounds = self.parameter_bounds()
         for n in self.parameter_names:
             v = float(params[n])
             if not v == v or v in (float("inf"), float("-inf")):
                 raise BadInput(f"{where}: parameter {n!r} is not finite ({v})")
-            low = _PHYSICAL_LOWER.get(_base(n))
+            bound, inclusive, high = bounds[n]
+            if v < bound or (not inclusive and v == bound):
+                op = ">=" if inclusive else ">"
+                raise BadInput(f"{where}: parameter {n!r} = {v} out of range; needs {op} {bound}")
+            if v > high:
+                raise BadInput(f"{where}: parameter {n!r} = {v} out of range; needs <= {high}")
+
+    def parameter_bounds(self) -> dict[str, tuple[float, bool, float]]:
+        """Physical range of every sampled parameter: ``name -> (low, low_inclusive, high)``.
+
+        The ranges :meth:`check_parameters` enforces (not the priors): e.g. ``alpha > 0``,
+        ``F0`` in [0, 1], ``psd_c > 1`` with ``rayleigh-rice``; ``-inf``/``inf`` where unbounded.
+        """
+        bounds = {}
+        for n in self.parameter_names:
+            low = _PHYSICAL_LOWER.get(_base(n), (float("-inf"), True))
             if self.diffraction == "rayleigh-rice" and _base(n) == "psd_c":
                 low = (1.0, False)
-            if low is not None:
-                bound, inclusive = low
-                if v < bound or (not inclusive and v == bound):
-                    op = ">=" if inclusive else ">"
-                    raise BadInput(
-                        f"{where}: parameter {n!r} = {v} out of range; needs {op} {bound}"
-                    )
-            if _base(n) == "F0" and v > 1.0:
-                raise BadInput(f"{where}: parameter {n!r} = {v} out of range; needs <= 1")
+            high = 1.0 if _base(n) == "F0" else float("inf")
+            bounds[n] = (*low, high)
+        return bounds
 
     def to_dict(self) -> dict:
         """A JSON-ready description (the ``model`` part of truth files and run attrs)."""
