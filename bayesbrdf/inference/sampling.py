@@ -1,0 +1,418 @@
+"""An emcee driver: K independent ensembles, run in chunks until converged (DESIGN §6).
+
+How a run goes:
+
+1. ``starts`` (K, W, P) gives K ensembles of W walkers, in sampler coordinates; each ensemble
+   should start from its own (overdispersed) point, its walkers in a small ball around it, so
+   that nested R-hat can fail when the ensembles have not mixed.
+2. Each ensemble is an ``emcee.EnsembleSampler`` with ``vectorize=True`` and the move mixture
+   :data:`MOVES`: differential evolution (``DEMove``, weight 0.8: efficient on correlated,
+   roughly Gaussian posteriors such as the BRDF models' amplitude-roughness trade-offs) and the
+   affine-invariant stretch move (``StretchMove``, weight 0.2: robust, and it keeps walkers
+   moving when DE's difference vectors are poorly scaled).
+3. All ensembles advance one chunk (check points at every multiple of ``chunk`` steps, and at
+   ``max_steps``); then, on all K·W walkers pooled:
+
+   - τ = integrated autocorrelation time per parameter, measured on the second half of the
+     chain (less affected by the start); τ_max = max τ.
+   - burn-in = ceil(5 τ_max) steps; thin = max(1, floor(τ_min / 2)). When the chain is not
+     longer than the burn-in plus 4 thinned draws, burn-in falls back to half the chain and
+     the run cannot be converged.
+   - converged when nested R-hat (ensembles as superchains, walkers as chains) <=
+     ``max_nested_rhat`` and bulk ESS (all walkers pooled, post burn-in) >= ``min_ess`` for
+     every parameter (:func:`bayesbrdf.inference.diagnostics.convergence`).
+
+   The run stops when converged, or at ``max_steps`` with ``converged = False``.
+
+Reproducibility: per-ensemble seeds come from ``numpy.random.SeedSequence(seed).spawn(K)``;
+each sampler's ``RandomState`` (MT19937) is set from its child seed explicitly, and emcee never
+touches numpy's global generator. Same seed, starts, chunk and ``max_steps`` -> bitwise identical
+draws. A chain does not depend on where the chunk boundaries fall, only the stopping point does.
+
+Resumable runs: ``backend`` names one HDF5 file holding one ``emcee.backends.HDFBackend`` group
+per ensemble (``ensemble_0``, ``ensemble_1``, ...), with root attributes recording the seed and
+shape (``bayesbrdf_sampling``, ``seed``, ``n_ensembles``, ``n_walkers``, ``n_dim``, ``chunk``).
+emcee saves every step, including the sampler's RNG state, so ``resume=True`` continues exactly
+where the file ends: a run stopped at ``max_steps`` and resumed to a larger ``max_steps`` gives
+draws bitwise identical to an uninterrupted run with the same seed and chunking. The backend
+costs about 5 ms per step and ensemble (emcee reopens the file at every step). Without
+``resume`` an existing backend file is replaced.
+
+Bad input (wrong shapes, starts outside the support, a foreign backend file) raises
+:class:`~bayesbrdf.errors.BadInput`; a ``log_prob`` that returns NaN or +inf during the run
+raises :class:`~bayesbrdf.errors.WorkFailed` (emcee would otherwise silently reject NaN).
+"""
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bayesbrdf.atomic import atomic_path
+from bayesbrdf.errors import BadInput, WorkFailed
+from bayesbrdf.inference.diagnostics import convergence, integrated_time
+
+__all__ = ["BACKEND_MARKER", "DEFAULT_CHUNK", "MOVES", "SamplingResult", "run_ensembles"]
+
+#: Steps between convergence checks.
+DEFAULT_CHUNK = 200
+#: The emcee move mixture, as (name, weight).
+MOVES = (("DEMove", 0.8), ("StretchMove", 0.2))
+#: Root attribute that marks a bayesbrdf backend file.
+BACKEND_MARKER = "bayesbrdf_sampling"
+_BACKEND_FORMAT = 1
+
+
+@dataclass
+class SamplingResult:
+    """What :func:`run_ensembles` returns.
+
+    Attributes
+    ----------
+    chains : numpy.ndarray, shape (K·W, n_kept, P)
+        Post burn-in, thinned draws in sampler coordinates; walker i belongs to ensemble
+        ``i // W``.
+    lp : numpy.ndarray, shape (K·W, n_kept)
+        Log posterior (as returned by ``log_prob``) at those draws.
+    ensemble : numpy.ndarray of int, shape (K·W,)
+        Ensemble of each walker.
+    n_steps : int
+        Steps per walker, burn-in included.
+    burn, thin : int
+        Burn-in steps discarded and thinning applied.
+    tau : numpy.ndarray, shape (P,)
+        Integrated autocorrelation time per parameter, in steps.
+    converged : bool
+        The verdict of the last check (module docstring).
+    diagnostics : dict
+        :func:`~bayesbrdf.inference.diagnostics.convergence` of the kept draws.
+    wall_s : float
+        Wall time of this call (a resumed run counts only its own part).
+    acceptance : numpy.ndarray, shape (K·W,)
+        Acceptance fraction of each walker over all steps.
+    names : tuple of str
+        Parameter names (``p0``, ``p1``, ... when none were given).
+    seed : int
+        The seed.
+    """
+
+    chains: np.ndarray
+    lp: np.ndarray
+    ensemble: np.ndarray
+    n_steps: int
+    burn: int
+    thin: int
+    tau: np.ndarray
+    converged: bool
+    diagnostics: dict
+    wall_s: float
+    acceptance: np.ndarray
+    names: tuple[str, ...] = ()
+    seed: int = 0
+    settings: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """Everything but the draws, JSON-ready, for provenance and summaries."""
+        return {
+            "n_steps": self.n_steps,
+            "burn": self.burn,
+            "thin": self.thin,
+            "n_kept": int(self.chains.shape[1]),
+            "n_ensembles": int(len(np.unique(self.ensemble))),
+            "n_walkers": int(self.chains.shape[0]),
+            "tau": dict(zip(self.names, (float(t) for t in self.tau), strict=True)),
+            "converged": bool(self.converged),
+            "wall_s": float(self.wall_s),
+            "acceptance_mean": float(np.mean(self.acceptance)),
+            "seed": int(self.seed),
+            "moves": [list(m) for m in MOVES],
+            **self.settings,
+            "diagnostics": self.diagnostics,
+        }
+
+
+def _moves() -> list:
+    import emcee
+
+    kinds = {"DEMove": emcee.moves.DEMove, "StretchMove": emcee.moves.StretchMove}
+    return [(kinds[name](), weight) for name, weight in MOVES]
+
+
+def _checked(log_prob: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+    """Wrap ``log_prob`` so that a wrong shape, NaN or +inf stops the run with a clear error."""
+
+    def checked(z: np.ndarray) -> np.ndarray:
+        lp = np.asarray(log_prob(z), dtype=float)
+        if lp.shape != (z.shape[0],):
+            raise WorkFailed(
+                f"log_prob returned shape {lp.shape} for {z.shape[0]} walkers; it must return "
+                f"one value per row of its (W, P) input"
+            )
+        bad = np.isnan(lp) | (lp == np.inf)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise WorkFailed(
+                f"log_prob returned {lp[i]} at {int(bad.sum())} of {lp.size} points (first at "
+                f"z = {np.array2string(z[i], precision=5)}); it must be finite or -inf"
+            )
+        return lp
+
+    return checked
+
+
+def _check_starts(starts: np.ndarray, log_prob: Callable, names: Sequence[str]) -> None:
+    """Starting walkers must be finite, inside the support and linearly independent."""
+    from emcee.ensemble import walkers_independent
+
+    k_ens, n_walk, n_dim = starts.shape
+    for k in range(k_ens):
+        lp = log_prob(starts[k])
+        if not np.all(np.isfinite(lp)):
+            w = int(np.argmax(~np.isfinite(lp)))
+            raise BadInput(
+                f"start of ensemble {k}, walker {w} has log posterior {lp[w]}: it lies outside "
+                f"the support; start every walker where the posterior is positive"
+            )
+        if not walkers_independent(starts[k]):
+            raise BadInput(
+                f"the {n_walk} starting walkers of ensemble {k} are not linearly independent "
+                f"in {n_dim} dimensions ({', '.join(names)}); spread them in a small ball"
+            )
+
+
+def _open_backends(
+    path: str | Path, *, resume: bool, seed: int, shape: tuple[int, int, int], chunk: int
+) -> list:
+    """One emcee HDFBackend per ensemble, in one file (module docstring)."""
+    import emcee
+    import h5py
+
+    path = Path(path)
+    k_ens, n_walk, n_dim = shape
+    expected = {"seed": seed, "n_ensembles": k_ens, "n_walkers": n_walk, "n_dim": n_dim}
+    if resume:
+        if not path.is_file():
+            raise BadInput(f"cannot resume: backend file {path} does not exist; run without resume")
+        try:
+            with h5py.File(path, "r") as f:
+                attrs = dict(f.attrs)
+        except OSError as e:
+            raise BadInput(f"cannot resume from {path}: not a readable HDF5 file ({e})") from None
+        if BACKEND_MARKER not in attrs:
+            raise BadInput(
+                f"cannot resume from {path}: it is not a bayesbrdf sampling backend "
+                f"(no {BACKEND_MARKER!r} attribute)"
+            )
+        for key, value in expected.items():
+            if int(attrs.get(key, -1)) != value:
+                raise BadInput(
+                    f"cannot resume from {path}: it was written with {key} = "
+                    f"{attrs.get(key)}, this run has {key} = {value}; use the same settings"
+                )
+    else:
+        if not path.parent.is_dir():
+            raise BadInput(f"backend directory {path.parent} does not exist; create it first")
+        with atomic_path(path) as tmp:
+            with h5py.File(tmp, "w") as f:
+                f.attrs[BACKEND_MARKER] = _BACKEND_FORMAT
+                f.attrs["chunk"] = chunk
+                for key, value in expected.items():
+                    f.attrs[key] = value
+    return [emcee.backends.HDFBackend(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
+
+
+@dataclass
+class _Check:
+    """The outcome of one convergence check."""
+
+    n_steps: int
+    burn: int
+    thin: int
+    tau: np.ndarray
+    chains: np.ndarray
+    lp: np.ndarray
+    diagnostics: dict
+    converged: bool
+
+
+def _check(samplers: list, names: tuple[str, ...], ensemble: np.ndarray, **thresholds) -> _Check:
+    """Burn-in, thinning and convergence on all walkers pooled (module docstring)."""
+    n = min(s.iteration for s in samplers)
+    x = np.concatenate([s.get_chain()[:n] for s in samplers], axis=1)  # (n, K·W, P)
+    lp = np.concatenate([s.get_log_prob()[:n] for s in samplers], axis=1)  # (n, K·W)
+    tau = integrated_time(x[n // 2 :])
+    tau_max, tau_min = float(np.max(tau)), float(np.min(tau))
+    burn = math.ceil(5 * tau_max) if math.isfinite(tau_max) else n
+    thin = max(1, int(tau_min // 2)) if math.isfinite(tau_min) else 1
+    enough = burn + 4 * thin <= n
+    if not enough:
+        burn = n // 2
+    kept = np.swapaxes(x[burn::thin], 0, 1)  # (K·W, n_kept, P)
+    kept_lp = lp[burn::thin].T
+    if kept.shape[1] >= 1:
+        diag = convergence(kept, ensemble, names, tau=tau, steps_per_draw=thin, **thresholds)
+    else:  # a single step: nothing to diagnose yet
+        diag = {"parameters": {}, "converged": False}
+    return _Check(n, burn, thin, tau, kept, kept_lp, diag, enough and diag["converged"])
+
+
+def run_ensembles(
+    log_prob: Callable[[np.ndarray], np.ndarray],
+    starts: np.ndarray,
+    *,
+    seed: int,
+    max_steps: int,
+    chunk: int = DEFAULT_CHUNK,
+    min_ess: float = 400.0,
+    max_nested_rhat: float = 1.01,
+    backend: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = False,
+    names: Sequence[str] | None = None,
+) -> SamplingResult:
+    """Run K emcee ensembles in chunks until converged or ``max_steps``.
+
+    Parameters
+    ----------
+    log_prob : callable
+        Vectorised log posterior in sampler coordinates: (W, P) array -> (W,) array. It must
+        return ``-inf`` outside the support, never NaN.
+    starts : numpy.ndarray, shape (K, W, P)
+        Starting walkers of K independent ensembles (K >= 2 for nested R-hat; 4 is a good
+        default), each with W >= 2P walkers.
+    seed : int
+        Seed of every random choice (module docstring).
+    max_steps : int
+        Step cap per walker, burn-in included.
+    chunk : int, default :data:`DEFAULT_CHUNK`
+        Steps between convergence checks.
+    min_ess, max_nested_rhat : float
+        Convergence thresholds (bulk ESS pooled over walkers; nested R-hat).
+    backend : str or pathlib.Path, optional
+        HDF5 file for a resumable run (module docstring).
+    resume : bool, default False
+        Continue the run stored in ``backend`` (its seed and shapes must match).
+    progress : bool, default False
+        Show a tqdm progress bar on stderr.
+    names : sequence of str, optional
+        Parameter names for the diagnostics (default ``p0``, ``p1``, ...).
+
+    Returns
+    -------
+    SamplingResult
+
+    Raises
+    ------
+    BadInput
+        For wrong shapes or settings, starts outside the support, or an unusable backend.
+    WorkFailed
+        When ``log_prob`` returns NaN, +inf or a wrong shape during the run.
+    """
+    import emcee
+
+    t0 = time.perf_counter()
+    starts = np.asarray(starts, dtype=float)
+    if starts.ndim != 3:
+        raise BadInput(f"starts must be (ensembles, walkers, parameters), got shape {starts.shape}")
+    k_ens, n_walk, n_dim = starts.shape
+    names = tuple(names) if names is not None else tuple(f"p{i}" for i in range(n_dim))
+    if len(names) != n_dim:
+        raise BadInput(f"{len(names)} names for {n_dim} parameters")
+    if k_ens < 2:
+        raise BadInput(f"need at least 2 ensembles for nested R-hat, got {k_ens}")
+    if n_walk < 2 * n_dim:
+        raise BadInput(f"need at least 2P = {2 * n_dim} walkers per ensemble, got {n_walk}")
+    if not np.all(np.isfinite(starts)):
+        raise BadInput("starts contain NaN or infinite values")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise BadInput(f"seed must be a non-negative integer, got {seed!r}")
+    if max_steps < 1 or chunk < 1:
+        raise BadInput(f"max_steps and chunk must be >= 1, got {max_steps} and {chunk}")
+    if resume and backend is None:
+        raise BadInput("resume needs a backend file")
+
+    checked = _checked(log_prob)
+    backends: list = [None] * k_ens
+    if backend is not None:
+        backends = _open_backends(
+            backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk
+        )
+    samplers = []
+    children = np.random.SeedSequence(int(seed)).spawn(k_ens)
+    for k in range(k_ens):
+        try:
+            sampler = emcee.EnsembleSampler(
+                n_walk, n_dim, checked, moves=_moves(), vectorize=True, backend=backends[k]
+            )
+        except (OSError, ValueError) as e:
+            raise BadInput(f"cannot use backend {backend} for ensemble {k}: {e}") from None
+        if sampler.iteration == 0:  # a fresh start (a resumed group carries its own state)
+            state = np.random.RandomState(np.random.MT19937(children[k])).get_state()
+            sampler.random_state = state
+            if sampler.random_state[2] != state[2] or not np.array_equal(
+                sampler.random_state[1], state[1]
+            ):
+                raise WorkFailed("could not seed emcee's random state")
+        samplers.append(sampler)
+    if any(s.iteration == 0 for s in samplers):
+        _check_starts(starts, checked, names)
+
+    ensemble = np.repeat(np.arange(k_ens), n_walk)
+    thresholds = {"min_ess": min_ess, "max_nested_rhat": max_nested_rhat}
+    done = min(s.iteration for s in samplers)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_steps, initial=min(done, max_steps), unit="step", desc="emcee")
+    # A resumed run is checked where it stands only at a check point, as the original run was.
+    at_check_point = done > 0 and (done % chunk == 0 or done >= max_steps)
+    check = _check(samplers, names, ensemble, **thresholds) if at_check_point else None
+    try:
+        while done < max_steps and not (check is not None and check.converged):
+            target = min(max_steps, (done // chunk + 1) * chunk)
+            for k, sampler in enumerate(samplers):
+                n = target - sampler.iteration
+                if n > 0:
+                    initial = starts[k] if sampler.iteration == 0 else None
+                    sampler.run_mcmc(initial, n, progress=False, skip_initial_state_check=True)
+            if bar is not None:
+                bar.update(target - done)
+            done = target
+            check = _check(samplers, names, ensemble, **thresholds)
+            if bar is not None:
+                diag = check.diagnostics
+                bar.set_postfix(
+                    tau=f"{float(np.max(check.tau)):.0f}",
+                    nrhat=f"{diag.get('max_nested_rhat', float('nan')):.3f}",
+                    ess=f"{diag.get('min_ess_bulk', float('nan')):.0f}",
+                )
+    finally:
+        if bar is not None:
+            bar.close()
+
+    acceptance = np.concatenate([s.acceptance_fraction for s in samplers])
+    return SamplingResult(
+        chains=check.chains,
+        lp=check.lp,
+        ensemble=ensemble,
+        n_steps=check.n_steps,
+        burn=check.burn,
+        thin=check.thin,
+        tau=check.tau,
+        converged=check.converged,
+        diagnostics=check.diagnostics,
+        wall_s=time.perf_counter() - t0,
+        acceptance=acceptance,
+        names=names,
+        seed=int(seed),
+        settings={
+            "max_steps": int(max_steps),
+            "chunk": int(chunk),
+            "min_ess": float(min_ess),
+            "max_nested_rhat": float(max_nested_rhat),
+        },
+    )

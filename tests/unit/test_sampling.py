@@ -1,0 +1,212 @@
+"""The emcee driver on toy targets: recovery, convergence verdicts, reproducibility, resume."""
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from bayesbrdf.errors import BadInput, WorkFailed
+from bayesbrdf.inference.sampling import BACKEND_MARKER, run_ensembles
+
+MEAN = np.array([1.0, -2.0])
+COV = np.array([[1.0, 1.6], [1.6, 4.0]])  # sd 1 and 2, correlation 0.8
+PREC = np.linalg.inv(COV)
+
+
+def gaussian(z: np.ndarray) -> np.ndarray:
+    d = z - MEAN
+    return -0.5 * np.einsum("wi,ij,wj->w", d, PREC, d)
+
+
+def _starts(k=4, w=16, spread=3.0, seed=1):
+    """Overdispersed ensemble centres, walkers in a small ball around each."""
+    rng = np.random.default_rng(seed)
+    centres = MEAN + spread * rng.normal(size=(k, 2)) * np.sqrt(np.diag(COV))
+    return centres[:, None, :] + 1e-3 * rng.normal(size=(k, w, 2))
+
+
+@pytest.fixture(scope="module")
+def converged_run():
+    return run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=100, names=["a", "b"])
+
+
+def test_correlated_gaussian_is_recovered_and_converged(converged_run):
+    r = converged_run
+    assert r.converged is True
+    assert r.chains.shape[0] == 64 and r.chains.shape[2] == 2
+    assert r.lp.shape == r.chains.shape[:2]
+    np.testing.assert_array_equal(r.ensemble, np.repeat(np.arange(4), 16))
+    x = r.chains.reshape(-1, 2)
+    ess = np.array([r.diagnostics["parameters"][n]["ess_bulk"] for n in "ab"])
+    assert np.all(ess >= 400)
+    mcse = np.sqrt(np.diag(COV) / ess)
+    assert np.all(np.abs(x.mean(axis=0) - MEAN) < 4 * mcse)
+    np.testing.assert_allclose(np.cov(x.T), COV, rtol=0.12, atol=0.05)
+    assert np.corrcoef(x.T)[0, 1] == pytest.approx(0.8, abs=0.03)
+    # The bookkeeping rules of the driver.
+    assert r.burn >= 5 * np.max(r.tau)
+    assert r.thin == max(1, int(np.min(r.tau) // 2))
+    assert r.chains.shape[1] == len(range(r.burn, r.n_steps, r.thin))
+    assert r.n_steps % 100 == 0 and r.n_steps < 3000
+    assert r.diagnostics["max_nested_rhat"] <= 1.01
+    np.testing.assert_allclose(r.lp, gaussian(r.chains.reshape(-1, 2)).reshape(r.lp.shape))
+    assert np.all((r.acceptance > 0.1) & (r.acceptance < 0.9))
+    meta = r.to_dict()
+    assert meta["converged"] is True and meta["tau"].keys() == {"a", "b"}
+    assert meta["moves"] == [["DEMove", 0.8], ["StretchMove", 0.2]]
+
+
+def test_tiny_max_steps_is_not_converged():
+    r = run_ensembles(gaussian, _starts(), seed=3, max_steps=30, chunk=100)
+    assert r.converged is False
+    assert r.n_steps == 30
+    assert r.chains.shape[1] >= 1
+
+
+def test_unmixed_ensembles_are_never_called_converged():
+    """Two modes 40 sd apart: ensembles started in different modes cannot mix (DE moves stay
+    inside an ensemble), so nested R-hat must fail however long the run."""
+
+    def bimodal(z):
+        a = -0.5 * np.sum((z - 20.0) ** 2, axis=1)
+        b = -0.5 * np.sum((z + 20.0) ** 2, axis=1)
+        return np.logaddexp(a, b)
+
+    rng = np.random.default_rng(2)
+    centres = np.array([[20.0, 20.0], [20.0, 20.0], [-20.0, -20.0], [-20.0, -20.0]])
+    starts = centres[:, None, :] + 0.1 * rng.normal(size=(4, 16, 2))
+    r = run_ensembles(bimodal, starts, seed=0, max_steps=600, chunk=200)
+    assert r.converged is False
+    assert r.n_steps == 600
+    assert r.diagnostics["max_nested_rhat"] > 2
+    # Half the walkers in each mode, as in the target: only the between-ensemble check sees it.
+    x = r.chains.reshape(-1, 2)
+    assert np.mean(x[:, 0] > 0) == pytest.approx(0.5)
+
+
+def test_same_seed_gives_bitwise_identical_draws_and_another_seed_does_not():
+    a = run_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
+    b = run_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
+    c = run_ensembles(gaussian, _starts(k=2, w=8), seed=12, max_steps=120, chunk=50)
+    np.testing.assert_array_equal(a.chains, b.chains)
+    np.testing.assert_array_equal(a.lp, b.lp)
+    np.testing.assert_array_equal(a.acceptance, b.acceptance)
+    assert (a.burn, a.thin, a.n_steps) == (b.burn, b.thin, b.n_steps)
+    assert a.chains.shape != c.chains.shape or not np.array_equal(a.chains, c.chains)
+    # Each ensemble has its own random stream: two ensembles with equal starts still differ.
+    twin = _starts(k=2, w=8)
+    twin[1] = twin[0]
+    t = run_ensembles(gaussian, twin, seed=11, max_steps=20, chunk=20)
+    assert not np.array_equal(t.chains[:8], t.chains[8:])
+
+
+def test_numpy_global_random_state_is_neither_used_nor_changed():
+    np.random.seed(0)
+    before = np.random.get_state()[1].copy()
+    a = run_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
+    np.testing.assert_array_equal(np.random.get_state()[1], before)
+    np.random.seed(99)
+    b = run_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
+    np.testing.assert_array_equal(a.chains, b.chains)
+
+
+def test_resumed_run_is_bitwise_identical_to_an_uninterrupted_one(tmp_path):
+    starts = _starts(k=2, w=8)
+    settings = dict(seed=21, chunk=40, min_ess=1e9)  # never converges: both run to the cap
+    full = run_ensembles(gaussian, starts, max_steps=150, **settings)
+    path = tmp_path / "run.h5"
+    first = run_ensembles(gaussian, starts, max_steps=70, backend=path, **settings)
+    assert first.n_steps == 70 and first.converged is False
+    with h5py.File(path, "r") as f:
+        assert f.attrs[BACKEND_MARKER] == 1
+        assert sorted(f) == ["ensemble_0", "ensemble_1"]
+        assert f["ensemble_0"].attrs["iteration"] == 70
+    resumed = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
+    assert resumed.n_steps == full.n_steps == 150
+    assert (resumed.burn, resumed.thin) == (full.burn, full.thin)
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.lp, full.lp)
+    np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
+    # Resuming a finished run to the same cap adds nothing and gives the same answer.
+    again = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
+    np.testing.assert_array_equal(again.chains, full.chains)
+
+
+def test_resume_refuses_missing_foreign_and_mismatched_backends(tmp_path):
+    starts = _starts(k=2, w=8)
+    with pytest.raises(BadInput, match="does not exist"):
+        run_ensembles(
+            gaussian, starts, seed=1, max_steps=10, backend=tmp_path / "x.h5", resume=True
+        )
+    with pytest.raises(BadInput, match="needs a backend"):
+        run_ensembles(gaussian, starts, seed=1, max_steps=10, resume=True)
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f.attrs["something"] = 1
+    with pytest.raises(BadInput, match="not a bayesbrdf sampling backend"):
+        run_ensembles(gaussian, starts, seed=1, max_steps=10, backend=foreign, resume=True)
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    with pytest.raises(BadInput, match="not a readable HDF5 file"):
+        run_ensembles(gaussian, starts, seed=1, max_steps=10, backend=junk, resume=True)
+    path = tmp_path / "run.h5"
+    run_ensembles(gaussian, starts, seed=1, max_steps=10, chunk=10, backend=path)
+    with pytest.raises(BadInput, match="seed = 1, this run has seed = 2"):
+        run_ensembles(gaussian, starts, seed=2, max_steps=20, backend=path, resume=True)
+    with pytest.raises(BadInput, match="n_walkers"):
+        run_ensembles(gaussian, _starts(k=2, w=10), seed=1, max_steps=20, backend=path, resume=True)
+
+
+def test_bad_starts_and_settings():
+    starts = _starts(k=2, w=8)
+    with pytest.raises(BadInput, match="at least 2 ensembles"):
+        run_ensembles(gaussian, starts[:1], seed=0, max_steps=10)
+    with pytest.raises(BadInput, match="at least 2P = 4 walkers"):
+        run_ensembles(gaussian, starts[:, :3], seed=0, max_steps=10)
+    with pytest.raises(BadInput, match="\\(ensembles, walkers, parameters\\)"):
+        run_ensembles(gaussian, starts[0], seed=0, max_steps=10)
+    with pytest.raises(BadInput, match="seed must be"):
+        run_ensembles(gaussian, starts, seed=-1, max_steps=10)
+
+    def half_plane(z):
+        return np.where(z[:, 0] > 0, gaussian(z), -np.inf)
+
+    outside = starts.copy()
+    outside[:, :, 0] = np.abs(outside[:, :, 0]) + 0.1
+    outside[1, 3, 0] = -1.0
+    with pytest.raises(BadInput, match="ensemble 1, walker 3 has log posterior -inf"):
+        run_ensembles(half_plane, outside, seed=0, max_steps=10)
+    collapsed = np.repeat(starts[:, :1], 8, axis=1)
+    with pytest.raises(BadInput, match="not linearly independent"):
+        run_ensembles(gaussian, collapsed, seed=0, max_steps=10)
+
+
+def test_nan_from_log_prob_stops_the_run():
+    def sometimes_nan(z):
+        lp = gaussian(z)
+        return np.where(z[:, 0] > 4.0, np.nan, lp)
+
+    with pytest.raises(WorkFailed, match="log_prob returned nan at .* it must be finite or -inf"):
+        run_ensembles(sometimes_nan, _starts(k=2, w=8), seed=0, max_steps=2000)
+
+
+def test_wrong_log_prob_shape_stops_the_run():
+    with pytest.raises(WorkFailed, match="one value per row"):
+        run_ensembles(lambda z: gaussian(z)[:, None], _starts(k=2, w=8), seed=0, max_steps=5)
+
+
+def test_progress_bar_goes_to_stderr(capsys):
+    r = run_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10, progress=True)
+    assert r.n_steps == 20
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "20/20" in captured.err
+    run_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10)
+    assert capsys.readouterr().err == ""
+
+
+def test_check_points_fall_on_multiples_of_chunk():
+    r = run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=70)
+    assert r.converged and r.n_steps % 70 == 0
+    assert math.isfinite(r.wall_s) and r.wall_s > 0
