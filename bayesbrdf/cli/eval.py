@@ -1,0 +1,200 @@
+"""``bayesbrdf eval``: model values at given directions (DESIGN §8).
+
+``eval --model M --params P.json --directions D.csv [--out F.csv]`` reads a CSV with the
+columns ``theta_i, phi_i, theta_o, phi_o`` (radians, any order, nothing else) and writes the
+same rows plus ``R, G, B`` (BRDF in 1/sr, 0 where a direction is at or below the horizon), to
+F.csv (atomically) or stdout; ``--json`` prints ``{"rows": [...]}``.
+
+``P.json`` is a truth file (as written by ``synth``) or ``{"parameters": {...}}``, optionally
+with model options. How options combine: each model option (model, fresnel, masking,
+channel amplitudes, spectral mode, wavelengths, metal, free ks, free wavelengths) is taken from
+the command line or from the file; if both give it and the values differ, that is an error
+(naming the option); if neither does, the default applies. ``--model`` is required unless the
+file has ``model``. The file's ``noise``, ``seed``, ``convention`` and ``preset`` are ignored.
+"""
+
+import argparse
+import csv
+import io
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from bayesbrdf.atomic import atomic_path
+from bayesbrdf.cli.output import emit
+from bayesbrdf.errors import BadInput
+from bayesbrdf.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
+
+__all__ = ["DIRECTION_COLUMNS", "HELP", "add_arguments", "read_directions", "run"]
+
+HELP = "evaluate a model with given parameters at (theta_i, phi_i, theta_o, phi_o) directions"
+
+DIRECTION_COLUMNS = ("theta_i", "phi_i", "theta_o", "phi_o")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--model``, ``--params``, ``--directions``, ``--out`` and the model options."""
+    parser.add_argument("--model", metavar="M", help="effects joined by +, e.g. lambert+ggx")
+    parser.add_argument("--params", required=True, metavar="P.json", help="parameters file")
+    parser.add_argument(
+        "--directions", required=True, metavar="D.csv", help="CSV: " + ", ".join(DIRECTION_COLUMNS)
+    )
+    parser.add_argument("--out", metavar="F.csv", help="write the CSV here instead of stdout")
+    parser.add_argument("--fresnel", choices=FRESNELS, help="Fresnel form (default schlick)")
+    parser.add_argument("--masking", choices=MASKINGS, help="Smith masking form")
+    parser.add_argument("--channel-amplitudes", choices=CHANNEL_AMPLITUDES)
+    parser.add_argument("--spectral", metavar="MODE", help="effective (default) or bands:N")
+    parser.add_argument(
+        "--wavelengths",
+        metavar="R,G,B|PRESET",
+        help="effective wavelengths in µm, or a preset name (stiles-burch, srgb-cmf-centroid, "
+        "d65-weighted)",
+    )
+    parser.add_argument("--metal", choices=METALS, help="fix n, k of a conductor from tables")
+    parser.add_argument("--free-ks", action="store_const", const=True, default=None)
+    parser.add_argument("--free-wavelengths", action="store_const", const=True, default=None)
+
+
+def _parse_wavelengths(text: str) -> list[float]:
+    from bayesbrdf.physics.spectral import EFFECTIVE_WAVELENGTHS
+
+    if text in EFFECTIVE_WAVELENGTHS:
+        return list(EFFECTIVE_WAVELENGTHS[text])
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise BadInput(
+            f"--wavelengths {text!r}: give three values in µm (e.g. 0.645,0.526,0.444) or one "
+            f"of {', '.join(EFFECTIVE_WAVELENGTHS)}"
+        )
+    return values
+
+
+def _merge_options(args: argparse.Namespace, doc: dict, where: str) -> dict:
+    """Model options from the command line and the params file; conflicts are errors."""
+    cli = {
+        "model": args.model,
+        "fresnel": args.fresnel,
+        "masking": args.masking,
+        "channel_amplitudes": args.channel_amplitudes,
+        "spectral": args.spectral,
+        "wavelengths": None if args.wavelengths is None else _parse_wavelengths(args.wavelengths),
+        "metal": args.metal,
+        "free_ks": args.free_ks,
+        "free_wavelengths": args.free_wavelengths,
+    }
+    merged = {}
+    for key, value in cli.items():
+        in_file = doc.get(key)
+        if value is not None and in_file is not None and _differs(value, in_file):
+            flag = "--" + key.replace("_", "-")
+            raise BadInput(
+                f"{flag} {_show(value)} conflicts with {key} {_show(in_file)} in {where}; "
+                "give it in one place only"
+            )
+        chosen = value if value is not None else in_file
+        if chosen is not None:
+            merged[key] = chosen
+    if "model" not in merged:
+        raise BadInput(f"no model: give --model M or a 'model' key in {where}")
+    return merged
+
+
+def _differs(a, b) -> bool:
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) != len(b) or any(float(x) != float(y) for x, y in zip(a, b, strict=False))
+    return a != b
+
+
+def _show(v) -> str:
+    return ",".join(str(x) for x in v) if isinstance(v, list | tuple) else repr(v)
+
+
+def read_directions(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """The columns (in file order) and an (n, 4) array of theta_i, phi_i, theta_o, phi_o.
+
+    Raises
+    ------
+    BadInput
+        For a missing file, wrong or duplicate columns, no rows, a short row or a value that
+        is not a finite number (naming the line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BadInput(f"--directions {path}: no such file")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise BadInput(f"--directions {path}: cannot read: {e}") from None
+    reader = csv.reader(io.StringIO(text))
+    header = [h.strip() for h in next(reader, [])]
+    if sorted(header) != sorted(DIRECTION_COLUMNS):
+        raise BadInput(
+            f"--directions {path}: columns {header} must be exactly "
+            f"{', '.join(DIRECTION_COLUMNS)} (radians, any order)"
+        )
+    order = [header.index(c) for c in DIRECTION_COLUMNS]
+    rows = []
+    for line, row in enumerate(reader, start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise BadInput(
+                f"--directions {path}, line {line}: {len(row)} values, expected {len(header)}"
+            )
+        try:
+            values = [float(row[i]) for i in order]
+        except ValueError:
+            raise BadInput(f"--directions {path}, line {line}: not a number in {row}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise BadInput(f"--directions {path}, line {line}: non-finite value in {row}")
+        rows.append(values)
+    if not rows:
+        raise BadInput(f"--directions {path}: no rows after the header")
+    return header, np.array(rows, dtype=float)
+
+
+def _unit(theta, phi) -> np.ndarray:
+    st = np.sin(theta)
+    return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate and print or write the rows."""
+    from bayesbrdf.physics.lobes import evaluate_directions
+    from bayesbrdf.synthetic import check_parameter_values, read_params_file, spec_from_truth
+
+    doc = read_params_file(args.params)
+    spec = spec_from_truth(_merge_options(args, doc, args.params), where=args.params)
+    params = check_parameter_values(doc["parameters"], args.params)
+    spec.check_parameters(params, where=args.params)
+    header, d = read_directions(args.directions)
+    out = Path(args.out) if args.out else None
+    if out is not None and not out.parent.is_dir():
+        raise BadInput(f"--out {out}: directory {out.parent} does not exist")
+    rgb = evaluate_directions(spec, params, _unit(d[:, 0], d[:, 1]), _unit(d[:, 2], d[:, 3]))
+    by_name = dict(zip(DIRECTION_COLUMNS, d.T, strict=True))
+    columns = [*header, "R", "G", "B"]
+    table = np.column_stack([*(by_name[c] for c in header), rgb])
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows([[repr(float(v)) for v in row] for row in table])
+    if out is not None:
+        with atomic_path(out) as tmp:
+            tmp.write_text(buf.getvalue())
+    if getattr(args, "json", False):
+        rows = [dict(zip(columns, map(float, row), strict=True)) for row in table]
+        payload = {"rows": rows, "model": spec.name}
+        if out is not None:
+            payload["out"] = str(out)
+        emit(args, payload, "")
+    elif out is None:
+        sys.stdout.write(buf.getvalue())
+    else:
+        print(f"wrote {len(table)} rows to {out}")
+    return 0
