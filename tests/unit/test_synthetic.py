@@ -83,7 +83,11 @@ def test_wavelength_inconsistent_breaks_both_hypotheses():
 
 def test_mask_is_exactly_the_horizon_at_bin_angles():
     for convention in ("centre", "lower"):
-        t = synthetic_table("plastic", noise=0.0, convention=convention)
+        t = (
+            noiseless("plastic")
+            if convention == "centre"
+            else synthetic_table("plastic", noise=0.0, convention=convention)
+        )
         ci, co = cos_io(convention)
         expected = (ci > 0) & (co > 0)
         for c in range(3):
@@ -103,9 +107,7 @@ def test_noise_is_mean_one_log_normal():
     assert r.std() == pytest.approx(s, rel=0.01)
     ratio = noisy.values[noisy.mask] / clean.values[clean.mask]
     assert abs(ratio.mean() - 1.0) < 5 * s / np.sqrt(n)
-    # Reproducible, and a different seed gives different noise.
-    again = synthetic_table("metal-diffraction")
-    np.testing.assert_array_equal(again.values, noisy.values)
+    # A different seed gives different noise (reproducibility: the CLI's byte-for-byte test).
     other = synthetic_table("metal-diffraction", seed=7)
     assert not np.array_equal(other.values, noisy.values)
     assert other.provenance["truth"]["seed"] == 7
