@@ -212,8 +212,9 @@ def integrated_time(x: np.ndarray) -> np.ndarray:
 
     A thin wrapper of ``emcee.autocorr.integrated_time(x, quiet=True)``: the autocorrelation
     function is averaged over walkers. emcee's "chain shorter than 50 τ" notice goes through
-    ``logging`` and is muted here, because callers report N/τ themselves. A parameter without
-    variance (or a chain of fewer than two steps) gets ``inf``.
+    ``logging`` and is muted here, because callers report N/τ themselves. A parameter on which
+    some walker never moved (or a chain of fewer than two steps) gets ``inf``: a stuck walker
+    means the chain has not mixed, whatever the others do.
 
     Parameters
     ----------
@@ -231,7 +232,8 @@ def integrated_time(x: np.ndarray) -> np.ndarray:
     tau = np.full(x.shape[2], np.inf)
     if x.shape[0] < 2:
         return tau
-    varying = np.ptp(x, axis=0).max(axis=0) > 0
+    # A walker that never moves has an undefined autocorrelation (emcee would divide 0 by 0).
+    varying = np.all(np.ptp(x, axis=0) > 0, axis=0)
     if varying.any():
         log = logging.getLogger("emcee.autocorr")
         level = log.level

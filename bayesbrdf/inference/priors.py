@@ -138,7 +138,8 @@ _DEFAULTS: dict[str, tuple[str, dict[str, float]]] = {
 }
 _RAYLEIGH_RICE_C = ("uniform", {"low": 1.05, "high": 10.0})
 
-#: Physical domain per base name: (low, low_inclusive, high). A prior may not put mass outside.
+#: Physical domain per base name, (low, low_inclusive, high): the ranges ModelSpec.check_parameters
+#: enforces, plus sigma0 and nu. A prior may not put mass outside.
 _DOMAIN: dict[str, tuple[float, bool, float]] = {
     "kd": (0.0, True, math.inf),
     "alpha": (0.0, False, math.inf),
@@ -148,8 +149,8 @@ _DOMAIN: dict[str, tuple[float, bool, float]] = {
     "k": (0.0, True, math.inf),
     "eta": (1.0, True, math.inf),
     "psd_A": (0.0, True, math.inf),
-    "psd_b": (0.0, True, math.inf),
-    "psd_c": (0.0, True, math.inf),
+    "psd_b": (0.0, False, math.inf),
+    "psd_c": (0.0, False, math.inf),
     "lambda_R_over_G": (0.0, False, math.inf),
     "lambda_B_over_G": (0.0, False, math.inf),
     "sigma0": (0.0, True, math.inf),

@@ -178,6 +178,10 @@ def test_integrated_time_of_ar1_chains():
     tau = integrated_time(x)
     assert tau[0] == pytest.approx((1 + rho) / (1 - rho), rel=0.1)
     assert tau[1] == np.inf
+    stuck = x[:, :, :1].copy()
+    stuck[:, 5, 0] = 0.3  # one walker never moves: not mixed, whatever the others do
+    assert integrated_time(stuck)[0] == np.inf
+    assert np.all(integrated_time(x[:1]) == np.inf)
 
 
 def test_ess_and_rhat_on_iid_draws():

@@ -281,6 +281,7 @@ def test_empty_toml_gives_the_defaults(tmp_path):
         ('[priors.alpha]\nkind = "uniform"\nlow = 0\nhigh = 1', "alpha needs > 0"),
         ('[priors.F0_R]\nkind = "uniform"\nlow = 0\nhigh = 1.5', "F0_R needs <= 1"),
         ('[priors.kd_R]\nkind = "uniform"\nlow = -1\nhigh = 1', "kd_R needs >= 0"),
+        ('[priors.psd_c]\nkind = "uniform"\nlow = 0\nhigh = 5', "psd_c needs > 0.0"),
         ("alpha = 3", "unknown top-level key 'alpha'"),
         ("[priors]\nalpha = 3", "must be a table"),
         ('[priors.alpha]\nkind = "loguniform"\nlow = nan\nhigh = 1', "low is NaN"),

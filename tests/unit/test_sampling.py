@@ -210,3 +210,11 @@ def test_check_points_fall_on_multiples_of_chunk():
     r = run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=70)
     assert r.converged and r.n_steps % 70 == 0
     assert math.isfinite(r.wall_s) and r.wall_s > 0
+
+
+@pytest.mark.parametrize("max_steps", [1, 2, 3, 5])
+def test_very_short_runs_return_draws_and_are_not_converged(max_steps):
+    r = run_ensembles(gaussian, _starts(k=2, w=6), seed=1, max_steps=max_steps, chunk=3)
+    assert r.n_steps == max_steps and r.converged is False
+    assert r.chains.shape[0] == 12 and r.chains.shape[1] >= 1
+    assert 0 <= r.burn < max_steps
