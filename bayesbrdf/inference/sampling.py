@@ -32,11 +32,14 @@ draws. A chain does not depend on where the chunk boundaries fall, only the stop
 Resumable runs: ``backend`` names one HDF5 file holding one ``emcee.backends.HDFBackend`` group
 per ensemble (``ensemble_0``, ``ensemble_1``, ...), with root attributes recording the seed and
 shape (``bayesbrdf_sampling``, ``seed``, ``n_ensembles``, ``n_walkers``, ``n_dim``, ``chunk``).
-emcee saves every step, including the sampler's RNG state, so ``resume=True`` continues exactly
-where the file ends: a run stopped at ``max_steps`` and resumed to a larger ``max_steps`` gives
-draws bitwise identical to an uninterrupted run with the same seed and chunking. The backend
-costs about 5 ms per step and ensemble (emcee reopens the file at every step). Without
-``resume`` an existing backend file is replaced.
+Each step is stored with the sampler's RNG state, so ``resume=True`` continues exactly where
+the file ends: a run stopped at ``max_steps`` and resumed to a larger ``max_steps`` gives draws
+bitwise identical to an uninterrupted run with the same seed and chunking. Steps are buffered
+in memory and written once per chunk (the stock backend reopens the file at every step, which
+measured 15 ms per step and ensemble for 32 walkers in 12 dimensions), in the stock layout:
+``emcee.backends.HDFBackend(path, name="ensemble_0", read_only=True)`` reads the file. A run
+killed mid-chunk resumes from the last complete chunk. Without ``resume`` an existing backend
+file is replaced.
 
 Bad input (wrong shapes, starts outside the support, a foreign backend file) raises
 :class:`~bayesbrdf.errors.BadInput`; a ``log_prob`` that returns NaN or +inf during the run
@@ -183,11 +186,50 @@ def _check_starts(starts: np.ndarray, log_prob: Callable, names: Sequence[str]) 
             )
 
 
+def _buffered_backend_class():
+    """An ``HDFBackend`` that writes the steps of a chunk at once (module docstring)."""
+    import emcee
+
+    class BufferedHDFBackend(emcee.backends.HDFBackend):
+        """Keeps steps in memory until :meth:`flush`; the file layout is emcee's own."""
+
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self._steps: list = []
+
+        def save_step(self, state, accepted) -> None:
+            if state.blobs is not None:
+                raise WorkFailed("log_prob must not return blobs")
+            self._steps.append(
+                (state.coords.copy(), state.log_prob.copy(), accepted.copy(), state.random_state)
+            )
+
+        def flush(self) -> None:
+            """Write the buffered steps, their acceptance counts and the last RNG state."""
+            if not self._steps:
+                return
+            coords, log_prob, accepted, states = zip(*self._steps, strict=True)
+            with self.open("a") as f:
+                g = f[self.name]
+                start, n = int(g.attrs["iteration"]), len(coords)
+                if g["chain"].shape[0] < start + n:
+                    g["chain"].resize(start + n, axis=0)
+                    g["log_prob"].resize(start + n, axis=0)
+                g["chain"][start : start + n] = np.stack(coords)
+                g["log_prob"][start : start + n] = np.stack(log_prob)
+                g["accepted"][:] += np.sum(accepted, axis=0)
+                for i, value in enumerate(states[-1]):
+                    g.attrs[f"random_state_{i}"] = value
+                g.attrs["iteration"] = start + n
+            self._steps.clear()
+
+    return BufferedHDFBackend
+
+
 def _open_backends(
     path: str | Path, *, resume: bool, seed: int, shape: tuple[int, int, int], chunk: int
 ) -> list:
     """One emcee HDFBackend per ensemble, in one file (module docstring)."""
-    import emcee
     import h5py
 
     path = Path(path)
@@ -221,7 +263,8 @@ def _open_backends(
                 f.attrs["chunk"] = chunk
                 for key, value in expected.items():
                     f.attrs[key] = value
-    return [emcee.backends.HDFBackend(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
+    backend_class = _buffered_backend_class()
+    return [backend_class(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
 
 
 @dataclass
@@ -248,14 +291,11 @@ def _check(samplers: list, names: tuple[str, ...], ensemble: np.ndarray, **thres
     burn = math.ceil(5 * tau_max) if math.isfinite(tau_max) else n
     thin = max(1, int(tau_min // 2)) if math.isfinite(tau_min) else 1
     enough = burn + 4 * thin <= n
-    if not enough:
+    if not enough:  # too short to discard 5 tau: keep the second half, never converged
         burn = n // 2
-    kept = np.swapaxes(x[burn::thin], 0, 1)  # (K·W, n_kept, P)
+    kept = np.swapaxes(x[burn::thin], 0, 1)  # (K·W, n_kept >= 1, P)
     kept_lp = lp[burn::thin].T
-    if kept.shape[1] >= 1:
-        diag = convergence(kept, ensemble, names, tau=tau, steps_per_draw=thin, **thresholds)
-    else:  # a single step: nothing to diagnose yet
-        diag = {"parameters": {}, "converged": False}
+    diag = convergence(kept, ensemble, names, tau=tau, steps_per_draw=thin, **thresholds)
     return _Check(n, burn, thin, tau, kept, kept_lp, diag, enough and diag["converged"])
 
 
@@ -378,7 +418,11 @@ def run_ensembles(
                 n = target - sampler.iteration
                 if n > 0:
                     initial = starts[k] if sampler.iteration == 0 else None
-                    sampler.run_mcmc(initial, n, progress=False, skip_initial_state_check=True)
+                    try:
+                        sampler.run_mcmc(initial, n, progress=False, skip_initial_state_check=True)
+                    finally:
+                        if backends[k] is not None:
+                            backends[k].flush()
             if bar is not None:
                 bar.update(target - done)
             done = target

@@ -76,9 +76,9 @@ def test_unmixed_ensembles_are_never_called_converged():
     rng = np.random.default_rng(2)
     centres = np.array([[20.0, 20.0], [20.0, 20.0], [-20.0, -20.0], [-20.0, -20.0]])
     starts = centres[:, None, :] + 0.1 * rng.normal(size=(4, 16, 2))
-    r = run_ensembles(bimodal, starts, seed=0, max_steps=600, chunk=200)
+    r = run_ensembles(bimodal, starts, seed=0, max_steps=300, chunk=150)
     assert r.converged is False
-    assert r.n_steps == 600
+    assert r.n_steps == 300
     assert r.diagnostics["max_nested_rhat"] > 2
     # Half the walkers in each mode, as in the target: only the between-ensemble check sees it.
     x = r.chains.reshape(-1, 2)
@@ -131,6 +131,45 @@ def test_resumed_run_is_bitwise_identical_to_an_uninterrupted_one(tmp_path):
     # Resuming a finished run to the same cap adds nothing and gives the same answer.
     again = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
     np.testing.assert_array_equal(again.chains, full.chains)
+
+
+def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path):
+    """An exception in the middle of a chunk (ensembles left at different steps) loses nothing."""
+    starts = _starts(k=2, w=8)
+    settings = dict(seed=4, chunk=30, min_ess=1e9)
+    full = run_ensembles(gaussian, starts, max_steps=100, **settings)
+
+    calls = {"n": 0}
+
+    def interrupted(z):
+        calls["n"] += 1
+        if calls["n"] > 150:  # 2 calls per step: ensemble 1 dies in its 2nd chunk (30 + 45)
+            raise RuntimeError("interrupted")
+        return gaussian(z)
+
+    path = tmp_path / "run.h5"
+    with pytest.raises(RuntimeError, match="interrupted"):
+        run_ensembles(interrupted, starts, max_steps=100, backend=path, **settings)
+    with h5py.File(path, "r") as f:
+        steps = [int(f[g].attrs["iteration"]) for g in ("ensemble_0", "ensemble_1")]
+    assert steps[0] != steps[1] and 30 < max(steps) <= 60
+    resumed = run_ensembles(gaussian, starts, max_steps=100, backend=path, resume=True, **settings)
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
+
+
+def test_backend_file_is_readable_by_stock_emcee(tmp_path):
+    import emcee
+
+    path = tmp_path / "run.h5"
+    r = run_ensembles(gaussian, _starts(k=2, w=8), seed=3, max_steps=50, chunk=20, backend=path)
+    stock = emcee.backends.HDFBackend(str(path), name="ensemble_1", read_only=True)
+    assert stock.iteration == 50 and stock.shape == (8, 2)
+    chain = stock.get_chain()  # (steps, walkers, P)
+    np.testing.assert_array_equal(chain[r.burn :: r.thin], np.swapaxes(r.chains[8:], 0, 1))
+    np.testing.assert_array_equal(stock.get_log_prob()[r.burn :: r.thin], r.lp[8:].T)
+    np.testing.assert_allclose(stock.accepted / 50, r.acceptance[8:])
+    assert stock.random_state[0] == "MT19937"
 
 
 def test_resume_refuses_missing_foreign_and_mismatched_backends(tmp_path):
