@@ -136,13 +136,23 @@ def run_info(dt: "xarray.DataTree") -> dict[str, Any]:
 # ---- building ---------------------------------------------------------------------------------
 
 
+def _is_dims_array(value: Any) -> bool:
+    """Whether ``value`` is a ``(dims, array)`` tuple (dims: a str or a sequence of str)."""
+    if not (isinstance(value, tuple) and len(value) == 2):
+        return False
+    dims = value[0]
+    return isinstance(dims, str) or (
+        isinstance(dims, tuple | list) and all(isinstance(d, str) for d in dims)
+    )
+
+
 def _dataset(variables: Mapping[str, Any], what: str) -> "xarray.Dataset":
     """Variables given as arrays (dims ``NAME_dim_i``) or as ``(dims, array)`` tuples."""
     import xarray as xr
 
     data_vars = {}
     for name, value in variables.items():
-        if isinstance(value, tuple) and len(value) == 2 and not np.isscalar(value[1]):
+        if _is_dims_array(value):
             dims, array = value
             dims = (dims,) if isinstance(dims, str) else tuple(dims)
             array = np.asarray(array)
@@ -264,7 +274,7 @@ def build_run(
             "lp": (("chain", "draw"), np.asarray(result.lp, dtype=float)),
             "acceptance": (("chain",), np.asarray(result.acceptance, dtype=float)),
         },
-        coords={k: v for k, v in coords.items()},
+        coords=coords,
     )
 
     observed_ds = _dataset(observed, "observed")

@@ -317,3 +317,14 @@ def test_end_to_end_from_the_sampler(tmp_path):
     assert s["mu"]["nested_r_hat"] <= 1.01
     assert run_info(back)["sampling"]["converged"] is True
     assert loo_summary(back)["reliable"] is True
+
+
+def test_multi_dimensional_observations_keep_their_dims_and_c_order(run):
+    dt = build(observed={"y": (("cell", "channel"), Y.reshape(10, 3))})
+    assert dt["log_likelihood"]["y"].dims == ("chain", "draw", "cell", "channel")
+    np.testing.assert_array_equal(
+        dt["log_likelihood"]["y"].values.reshape(1, 500, N_OBS), run["log_likelihood"]["y"].values
+    )
+    np.testing.assert_allclose(pointwise_elpd(dt), pointwise_elpd(run), rtol=1e-12)
+    assert dt["constant_data"]["grid"].dims == ("obs",)
+    assert dt["constant_data"]["mask"].dims == ("mask_dim_0",)
