@@ -124,10 +124,13 @@ def _dettest_row(fig, row, res, name: str) -> None:
         valid = res.valid[..., c]
         m = mesh(ax, res.N[..., c], valid, cmap=colormaps["RdBu_r"], norm=norm)
         below = (valid & (np.abs(res.N[..., c]) < thr)).astype(float)
-        if below.any():
+        if 0.0 < below.mean() < 1.0:  # a contour needs both sides
             ax.contour(td_deg, th_deg, below, levels=[0.5], colors="k", linewidths=0.6)
-        share = below.sum() / valid.sum() if valid.any() else float("nan")
-        ax.set_title(f"N, {ch}  (|N| < {thr:g}: {share:.1%} of valid)", fontsize=10)
+        if valid.any():
+            detail = f"|N| < {thr:g}: {below.sum() / valid.sum():.1%} of valid"
+        else:
+            detail = "no valid cell"
+        ax.set_title(f"N, {ch}  ({detail})", fontsize=10)
         ticks = [-1.0, -0.1, -thr, 0.0, thr, 0.1, 1.0]
         cb = fig.colorbar(m, ax=ax, ticks=sorted(set(ticks)))
         cb.set_label("N (outline: |N| < threshold)")
@@ -136,8 +139,10 @@ def _dettest_row(fig, row, res, name: str) -> None:
     ax = row[4]
     m = mesh(ax, res.delta, res.valid.any(axis=-1), cmap=colormaps["viridis"])
     m.set_clim(0.0, 1.0)
-    levels = sorted({res.min_discriminability, 0.3})
-    cs = ax.contour(td_deg, th_deg, res.delta, levels=levels, colors="w", linewidths=0.8)
-    ax.clabel(cs, fmt="Δ=%.1f", fontsize=7)
+    lo, hi = res.delta.min(), res.delta.max()
+    levels = sorted(v for v in {res.min_discriminability, 0.3} if lo < v < hi)
+    if levels:
+        cs = ax.contour(td_deg, th_deg, res.delta, levels=levels, colors="w", linewidths=0.8)
+        ax.clabel(cs, fmt="Δ=%.1f", fontsize=7)
     ax.set_title("discriminability Δ", fontsize=10)
     fig.colorbar(m, ax=ax, label="Δ = sin θh sin θd / |t|")
