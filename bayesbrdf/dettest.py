@@ -533,7 +533,14 @@ def _fit_coefficients(
         # Every column, divided by the datum (a relative residual): 1, M, M w, shapes.
         z = np.concatenate([scale[None], m * scale, m * w_sel * scale, shapes[:, sel] * scale])
         target = data * scale
-        gram_all = z @ z.T / n
+        # Only the blocks a problem uses: [1, M, M w] against every column, and the diagonal
+        # of the shapes' block (one shape per problem).
+        n_lin = 1 + 2 * n_alpha
+        gram_all = np.zeros((z.shape[0], z.shape[0]))
+        gram_all[:n_lin] = z[:n_lin] @ z.T / n
+        gram_all[n_lin:, :n_lin] = gram_all[:n_lin, n_lin:].T
+        diag = np.arange(n_lin, z.shape[0])
+        gram_all[diag, diag] = np.einsum("kn,kn->k", z[n_lin:], z[n_lin:]) / n
         rhs_all = z @ target / n
         # Problem (α, shape) uses columns [1, M_α, M_α w, S_shape].
         a = np.arange(n_alpha)[:, None]
