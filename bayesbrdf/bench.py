@@ -73,17 +73,26 @@ def _walkers(names: tuple[str, ...], n: int, rng: np.random.Generator) -> np.nda
     return theta
 
 
-def _median_time(fn, repeats: int) -> tuple[float, float]:
-    """(median, first) wall time of ``fn()`` over ``repeats`` calls after one warm-up call."""
+def _timed(fn, repeats: int) -> dict:
+    """Wall and CPU seconds of ``fn()``: medians over ``repeats`` calls after a warm-up call.
+
+    CPU time counts every thread of the process; on a loaded machine, where the threads wait
+    for a core, it shows the work done while the wall time shows the wait too.
+    """
     t0 = time.perf_counter()
     fn()
     first = time.perf_counter() - t0
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), first
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return {
+        "median_s": float(np.median(wall)),
+        "cpu_s": float(np.median(cpu)),
+        "first_call_s": first,
+    }
 
 
 def _numpy_loglike(spec, scene, theta, sigma0, y, s2, mask, eps):
@@ -143,8 +152,9 @@ def bench_likelihood(
     -------
     dict
         ``ns_per_point`` (K-sample quadrature), ``ns_per_point_default`` (α-tabulated exact φd
-        mean), ``ns_per_point_numpy`` (if timed), the median seconds per call, the warm-up
-        time, the workload and the machine (CPUs, threads).
+        mean), ``ns_per_point_numpy`` (if timed) and ``max_abs_diff_vs_numpy``, all wall-clock
+        medians; ``cpu_ns_per_point`` (CPU time of all threads, K samples); ``timings`` (seconds
+        per call, warm-up call, set-up); the workload; the machine (CPUs, threads, load).
     """
     from bayesbrdf.plan import ReducedScene, compile_plan, get_num_threads
 
@@ -165,9 +175,9 @@ def bench_likelihood(
         plan = compile_plan(spec, scene, eps=reduced.eps)
         setup = time.perf_counter() - t0
         data = plan.gaussian(scene.y, scene.s2_noise, scene.channel_mask)
-        median, first = _median_time(lambda data=data: data.loglike(theta, sigma0), repeats)
+        timings[label] = _timed(lambda data=data: data.loglike(theta, sigma0), repeats)
+        timings[label]["setup_s"] = setup
         results[label] = data.loglike(theta, sigma0)
-        timings[label] = {"median_s": median, "first_call_s": first, "setup_s": setup}
         scenes[label] = scene
     n_points = scenes["default"].n_points
     out = {
@@ -183,11 +193,13 @@ def bench_likelihood(
         },
         "ns_per_point": timings["quadrature"]["median_s"] / per_call * 1e9,
         "ns_per_point_default": timings["default"]["median_s"] / per_call * 1e9,
+        "cpu_ns_per_point": timings["quadrature"]["cpu_s"] / per_call * 1e9,
         "timings": timings,
         "repeats": repeats,
         "machine": {
             "cpu_count": os.cpu_count(),
             "threads": get_num_threads(),
+            "load_average": os.getloadavg()[0],
             "processor": platform.processor() or platform.machine(),
             "python": platform.python_version(),
             "numba": _version("numba"),
@@ -198,10 +210,10 @@ def bench_likelihood(
         scene = scenes["quadrature"]
         args = (theta, sigma0, scene.y, scene.s2_noise, scene.channel_mask, reduced.eps)
         n_rep = max(1, min(repeats, 5))
-        median, _ = _median_time(lambda: _numpy_loglike(spec, scene, *args), n_rep)
+        timings["numpy"] = _timed(lambda: _numpy_loglike(spec, scene, *args), n_rep)
+        timings["numpy"]["repeats"] = n_rep
         ref = _numpy_loglike(spec, scene, *args)
-        out["ns_per_point_numpy"] = median / per_call * 1e9
-        out["timings"]["numpy"] = {"median_s": median, "repeats": n_rep}
+        out["ns_per_point_numpy"] = timings["numpy"]["median_s"] / per_call * 1e9
         out["max_abs_diff_vs_numpy"] = float(np.max(np.abs(results["quadrature"] - ref)))
     return out
 
