@@ -534,14 +534,16 @@ def _fit_coefficients(
         z = np.concatenate([scale[None], m * scale, m * w_sel * scale, shapes[:, sel] * scale])
         target = data * scale
         # Only the blocks a problem uses: [1, M, M w] against every column, and the diagonal
-        # of the shapes' block (one shape per problem).
+        # of the shapes' block (one shape per problem). einsum rather than a BLAS product:
+        # on a busy machine multi-threaded OpenBLAS oversubscribes the cores (measured:
+        # the whole test 0.8 s instead of 0.3 s with one other process on two cores).
         n_lin = 1 + 2 * n_alpha
         gram_all = np.zeros((z.shape[0], z.shape[0]))
-        gram_all[:n_lin] = z[:n_lin] @ z.T / n
+        gram_all[:n_lin] = np.einsum("kn,ln->kl", z[:n_lin], z) / n
         gram_all[n_lin:, :n_lin] = gram_all[:n_lin, n_lin:].T
         diag = np.arange(n_lin, z.shape[0])
         gram_all[diag, diag] = np.einsum("kn,kn->k", z[n_lin:], z[n_lin:]) / n
-        rhs_all = z @ target / n
+        rhs_all = np.einsum("kn,n->k", z, target) / n
         # Problem (α, shape) uses columns [1, M_α, M_α w, S_shape].
         a = np.arange(n_alpha)[:, None]
         k = np.arange(n_shape)[None, :]
