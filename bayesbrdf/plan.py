@@ -16,11 +16,12 @@ of ``spec.parameter_names`` and returns (walkers, points, 3) values in 1/sr.
 
 The φd treatment of the specular lobe (``ReducedScene(phi_mode=...)``):
 
-- ``"tabulated"`` (default, exact): only ``G / (4 cos θi cos θo)`` depends on φd, and its mean
-  over a cell's valid bins depends on the parameters through α alone. It is tabulated per cell at
-  48 nodes in log α ∈ [log 1e-4, 0] and interpolated with a cubic spline of log M (within 1e-4
-  relative error of the mean over all valid bins, tested); outside that α range the plan sums
-  all valid bins directly. So ``ρ̄ = kd/π + ks F(θd) D(θh) M(α) + S(f)`` exactly.
+- ``"tabulated"`` (default; exact within 1e-4): only ``G / (4 cos θi cos θo)`` depends on φd,
+  and its mean M over a cell's valid bins depends on the parameters through α alone. M is
+  tabulated per cell at 48 nodes in log α ∈ [log 1e-4, 0] and interpolated with a cubic spline
+  of log M (within 1e-4 relative error of the mean over all valid bins, tested); outside that
+  α range the plan sums all valid bins directly. So ``ρ̄ = kd/π + ks F(θd) D(θh) M(α) + S(f)``
+  at the cost of one sample per cell.
 - ``"quadrature"``: K samples per cell: the valid bins are split into K runs of (nearly) equal
   length, each sampled at its mean φd with weight proportional to its length.
 - ``"all-bins"``: the direct mean over every valid bin (the slow reference).
@@ -423,127 +424,118 @@ class Plan:
         self.n_points = scene.n_points
         self._col = {name: i for i, name in enumerate(self.parameter_names)}
         self._bounds = _parameter_bounds(spec)
-        self._kind, self._n_bands = parse_spectral(spec.spectral)
-        self._diffraction_setup()
-        self._points, self._samples, table = self._geometry_setup()
-        self._table_nodes = table
-        n_terms = self._n_terms
+        self._kind, n_bands = parse_spectral(spec.spectral)
+        self._bands = None  # (λ (N,), weights (3, N) with rows summing to 1) in bands mode
+        if self._kind == "bands":
+            from bayesbrdf.physics.spectral import band_weights, normalised_band_weights
+
+            self._bands = (np.asarray(band_weights(n_bands)[0]), normalised_band_weights(n_bands))
+        self._setup_diffraction()
+        cos_d = np.cos(scene.theta_d)
+        fixed_f, term_factor = self._setup_fresnel(cos_d)
+        self._points = self._point_data(cos_d, fixed_f, term_factor)
+        self._samples, self._table_nodes = self._setup_specular()
         self._switches = dict(
-            tile=int(max(16, min(_TILE, _TILE_VALUES // max(n_terms, 1)))),
+            tile=int(max(16, min(_TILE, _TILE_VALUES // max(self._n_terms, 1)))),
             has_lambert=int(spec.has_lambert),
-            ndf={None: kn.NDF_NONE, "ggx": kn.NDF_GGX, "beckmann": kn.NDF_BECKMANN}[spec.specular],
-            masking=(
-                kn.MASK_HEIGHT_CORRELATED
-                if spec.masking == "height-correlated"
-                else kn.MASK_SEPARABLE
-            ),
+            ndf=self._ndf_code(),
+            masking=self._masking_code(),
             fresnel=self._fresnel_code,
             diffraction=self._diff_code,
             rr_fresnel=int(self._rr_fresnel),
-            table=int(table is not None),
+            table=int(self._table_nodes is not None),
             partial_up=int(np.any(self._points.up_frac < 1.0)),
         )
 
     def __repr__(self) -> str:
         return f"Plan({self.spec.name!r}, {self.scene!r}, spectral={self.spec.spectral!r})"
 
-    # ---- compile-time set-up -----------------------------------------------------------------
-
     @property
     def effects(self) -> tuple[str, ...]:
         """The model's effects."""
         return self.spec.effects
 
-    def _wavelengths(self) -> np.ndarray:
-        """One wavelength per channel: the spec's, or the band centroids in bands mode."""
-        if self._kind == "bands":
-            from bayesbrdf.physics.spectral import band_centroids
+    # ---- compile-time set-up -----------------------------------------------------------------
 
-            return np.asarray(band_centroids(self._n_bands), dtype=float)
-        return np.asarray(self.spec.wavelengths, dtype=float)
-
-    def _diffraction_setup(self) -> None:
-        """Decide the diffraction terms: per channel, per band, or one achromatic term."""
-        kn = self._kn
-        d = self.spec.diffraction
+    def _setup_diffraction(self) -> None:
+        """The diffraction terms: one per channel, per band (and channel), or one achromatic."""
+        kn, spec = self._kn, self.spec
+        d = spec.diffraction
         self._diff_code = {None: kn.DIFF_NONE, "rayleigh-rice": kn.DIFF_RAYLEIGH_RICE}.get(
             d, kn.DIFF_PSD
         )
-        self._band_lambda = None
-        self._band_w = None
+        self._spectral_diffraction = False
         if d is None:
             self._n_terms = 0
             return
-        if self._kind == "bands" and self.spec.free_wavelengths:
+        if self._bands is not None and spec.free_wavelengths:
             raise BadInput(
-                f"free wavelengths need spectral mode 'effective', not {self.spec.spectral!r}: "
+                f"free wavelengths need spectral mode 'effective', not {spec.spectral!r}: "
                 "in bands mode the wavelengths are the band tables'"
             )
-        spectral = self._kind == "bands" and d != "diffraction-achromatic"
-        if spectral:
-            from bayesbrdf.physics.spectral import band_weights
-
-            lam, w = band_weights(self._n_bands)
-            self._band_lambda = np.asarray(lam, dtype=float)
-            self._band_w = np.asarray(w, dtype=float) / np.sum(w, axis=1, keepdims=True)
-            per_channel = d == "diffraction-free"
-            self._n_terms = (3 if per_channel else 1) * self._band_lambda.size
+        if self._bands is not None and d != "diffraction-achromatic":
+            self._spectral_diffraction = True
+            n_bands = self._bands[0].size
+            self._n_terms = (3 if d == "diffraction-free" else 1) * n_bands
         else:
             self._n_terms = 1 if d == "diffraction-achromatic" else 3
 
-    def _fresnel_values(self, cos_d: np.ndarray, wavelengths: np.ndarray) -> np.ndarray:
-        """Conductor Fresnel of the fixed metal at each wavelength: (len(wavelengths), n)."""
-        from bayesbrdf.physics.fresnel import fresnel_conductor, metal_ior
+    def _setup_fresnel(self, cos_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fresnel code, and the parameter-free Fresnel of a fixed metal.
 
-        n, k = metal_ior(self.spec.metal, wavelengths)
-        return fresnel_conductor(cos_d[None, :], n[:, None], k[:, None])
-
-    def _geometry_setup(self):
-        kn = self._kn
-        spec, scene, geo = self.spec, self.scene, self.scene._geometry
-        th, td = scene.theta_h, scene.theta_d
-        cos_h, sin_h = np.cos(th), np.sin(th)
-        cos_d = np.cos(td)
-        up = cos_h > 0.0
-        cos_h_pos = np.where(up, cos_h, 1.0)
-        fixed_f = np.zeros((3, 0))
-        term_factor = np.zeros((0, 0))
-        # Fresnel: a fixed metal is parameter-free, so it is computed here once.
-        fresnel = spec.fresnel
+        Returns
+        -------
+        fixed_f : numpy.ndarray
+            (3, n) the metal's F per channel (band-weighted in bands mode), else (3, 0).
+        term_factor : numpy.ndarray
+            (T, n) F(λ_j) of each band term of a ``rayleigh-rice`` lobe with a metal in bands
+            mode (its Q is spectral), else (0, 0).
+        """
+        kn, spec = self._kn, self.spec
+        # The Fresnel factor exists when its parameters do (a specular lobe) or a metal fixes
+        # it; the Rayleigh-Rice lobe's Q = F(θd) uses it too (as physics.lobes does).
+        has_fresnel = spec.fresnel != "none" and (
+            spec.specular is not None or spec.metal is not None
+        )
         self._fresnel_code = {
-            "none": kn.FRESNEL_NONE,
             "schlick": kn.FRESNEL_SCHLICK,
             "dielectric": kn.FRESNEL_DIELECTRIC,
             "conductor": kn.FRESNEL_CONDUCTOR,
-        }[fresnel]
-        # With free wavelengths the metal's n, k follow each walker's λ (effective mode only).
+        }.get(spec.fresnel if has_fresnel else "none", kn.FRESNEL_NONE)
+        # With free wavelengths a metal's n, k follow each walker's λ (sampled-conductor path).
         self._metal_walkers = (
             spec.metal is not None and spec.free_wavelengths and spec.diffraction is not None
         )
+        fixed_f, term_factor = np.zeros((3, 0)), np.zeros((0, 0))
         if spec.metal is not None and not self._metal_walkers:
-            self._fresnel_code = kn.FRESNEL_FIXED
-            if self._kind == "bands":
-                from bayesbrdf.physics.spectral import band_weights
+            from bayesbrdf.physics.fresnel import fresnel_conductor, metal_ior
 
-                lam, w = band_weights(self._n_bands)
-                w = np.asarray(w) / np.sum(w, axis=1, keepdims=True)
-                f_bands = self._fresnel_values(cos_d, np.asarray(lam))
-                fixed_f = w @ f_bands
-                if self._diff_code == kn.DIFF_RAYLEIGH_RICE and self._band_lambda is not None:
-                    # Q = F(λ) multiplies each band's term of the Rayleigh-Rice lobe.
-                    reps = self._n_terms // self._band_lambda.size
-                    term_factor = np.tile(f_bands, (reps, 1))
+            def metal_f(wavelengths):  # (len(wavelengths), n)
+                n, k = metal_ior(spec.metal, wavelengths)
+                return fresnel_conductor(cos_d[None, :], n[:, None], k[:, None])
+
+            self._fresnel_code = kn.FRESNEL_FIXED
+            if self._bands is None:
+                fixed_f = metal_f(np.asarray(spec.wavelengths))
             else:
-                fixed_f = self._fresnel_values(cos_d, np.asarray(spec.wavelengths))
-        # The model's Fresnel factor exists when its parameters do (a specular lobe) or when a
-        # metal fixes it; the Rayleigh-Rice lobe's Q = F(θd) then uses it too.
-        has_fresnel = fresnel != "none" and (spec.specular is not None or spec.metal is not None)
-        if not has_fresnel:
-            self._fresnel_code = kn.FRESNEL_NONE
+                lam, w = self._bands
+                f_bands = metal_f(lam)
+                fixed_f = w @ f_bands
+                if self._diff_code == kn.DIFF_RAYLEIGH_RICE:
+                    term_factor = f_bands  # one term per band (rayleigh-rice is never free)
         self._rr_fresnel = (
-            has_fresnel and self._diff_code == kn.DIFF_RAYLEIGH_RICE and term_factor.shape[0] == 0
+            has_fresnel and self._diff_code == kn.DIFF_RAYLEIGH_RICE and term_factor.size == 0
         )
-        points = kn.Points(
+        return fixed_f, term_factor
+
+    def _point_data(self, cos_d, fixed_f, term_factor):
+        """The kernel's parameter-free per-point arrays."""
+        geo = self.scene._geometry
+        th = self.scene.theta_h
+        cos_h, sin_h = np.cos(th), np.sin(th)
+        up = cos_h > 0.0
+        cos_h_pos = np.where(up, cos_h, 1.0)
+        return self._kn.Points(
             cos2_h=cos_h * cos_h,
             sin2_h=sin_h * sin_h,
             tan2_h=np.where(up, (sin_h / cos_h_pos) ** 2, np.inf),
@@ -559,20 +551,27 @@ class Plan:
             fixed_f=np.ascontiguousarray(fixed_f, dtype=float),
             term_factor=np.ascontiguousarray(term_factor, dtype=float),
         )
-        n_rows = geo.rr_mean.size
-        no_table = np.zeros((0, 4, n_rows))
-        table = None
-        samples = geo.exact
-        coef = no_table
-        if spec.specular is not None and scene.phi_mode == "quadrature":
+
+    def _setup_specular(self):
+        """φd samples of the specular lobe (and the α spline in tabulated mode)."""
+        geo = self.scene._geometry
+        samples, coef, nodes = geo.exact, np.zeros((0, 4, geo.rr_mean.size)), None
+        if self.spec.specular is not None and self.scene.phi_mode == "quadrature":
             samples = geo.quadrature
-        elif spec.specular is not None and scene.phi_mode == "tabulated":
+        elif self.spec.specular is not None and self.scene.phi_mode == "tabulated":
             nodes, coef = self._table(geo)
-            table = nodes
-        return points, kn.Samples(*samples, coef=coef), table
+        return self._kn.Samples(*samples, coef=coef), nodes
 
     def _table(self, geo: _Geometry):
-        """The per-row cubic spline of log M in log α (built once per scene and NDF)."""
+        """The per-row cubic spline of log M in log α (built once per scene, NDF and masking).
+
+        Returns
+        -------
+        nodes : numpy.ndarray
+            (48,) log α nodes.
+        coef : numpy.ndarray
+            (47, 4, R) cubic coefficients per interval and row, highest power first.
+        """
         from scipy.interpolate import CubicSpline
 
         kn = self._kn
@@ -592,7 +591,8 @@ class Plan:
 
     def _ndf_code(self) -> int:
         kn = self._kn
-        return {"ggx": kn.NDF_GGX, "beckmann": kn.NDF_BECKMANN}[self.spec.specular]
+        codes = {None: kn.NDF_NONE, "ggx": kn.NDF_GGX, "beckmann": kn.NDF_BECKMANN}
+        return codes[self.spec.specular]
 
     def _masking_code(self) -> int:
         kn = self._kn
@@ -686,8 +686,17 @@ class Plan:
         )
 
     def _channel_wavelengths(self, theta: np.ndarray) -> np.ndarray:
-        """(W, 3) one wavelength per channel; λ_G times the sampled ratios if they are free."""
-        lam = np.repeat(self._wavelengths()[None, :], theta.shape[0], axis=0)
+        """(W, 3) one wavelength per channel, µm.
+
+        ``spec.wavelengths``, the band centroids in bands mode, or λ_G times the sampled ratios
+        with free wavelengths (as :func:`bayesbrdf.physics.lobes.channel_wavelengths`).
+        """
+        lam_c = np.asarray(self.spec.wavelengths, dtype=float)
+        if self._bands is not None:
+            from bayesbrdf.physics.spectral import band_centroids
+
+            lam_c = np.asarray(band_centroids(self._bands[0].size), dtype=float)
+        lam = np.repeat(lam_c[None, :], theta.shape[0], axis=0)
         if self.spec.free_wavelengths and self.spec.diffraction is not None:
             lam[:, 0] = lam[:, 1] * self._column(theta, "lambda_R_over_G")
             lam[:, 2] = lam[:, 1] * self._column(theta, "lambda_B_over_G")
@@ -708,10 +717,10 @@ class Plan:
         b = self._per_channel(theta, "psd_b")
         expo = -0.5 * (self._per_channel(theta, "psd_c") + 1.0)
         rr = d == "rayleigh-rice"
-        if self._band_lambda is not None:  # spectral: one term per band (and channel)
-            lam = self._band_lambda  # (N,)
+        if self._spectral_diffraction:  # one term per band (and channel)
+            lam, wts = self._bands  # (N,), (3, N)
             n_b = lam.size
-            wts = self._band_w * (16.0 * np.pi**2 / lam**4 if rr else 1.0)  # (3, N)
+            wts = wts * (16.0 * np.pi**2 / lam**4 if rr else 1.0)
             if d == "diffraction-free":
                 q = ((b[:, :, None] / lam) ** 2).reshape(w, 3 * n_b)
                 e = np.repeat(expo, n_b, axis=1)
