@@ -34,6 +34,7 @@ is compiled; ``import bayesbrdf.plan`` itself needs numpy only.
 """
 
 import math
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -94,6 +95,22 @@ def get_num_threads() -> int:
     from numba import config
 
     return max(1, int(config.NUMBA_NUM_THREADS))
+
+
+def _kernels():
+    """The compiled kernels (:mod:`bayesbrdf.kernels`; importing it imports numba)."""
+    from bayesbrdf import kernels
+
+    return kernels
+
+
+def _forget_pool() -> None:
+    """After a fork the pool's threads do not exist in the child: start a new pool there."""
+    global _POOL, _POOL_SIZE
+    _POOL, _POOL_SIZE = None, 0
+
+
+os.register_at_fork(after_in_child=_forget_pool)
 
 
 def _in_threads(fn: Callable[[int, int], None]) -> None:
@@ -289,7 +306,8 @@ class ReducedScene(_Scene):
     theta_h, theta_d : numpy.ndarray
         (n,) angles of the points, radians.
     channel_mask : numpy.ndarray
-        (n, 3) bool: ``reduced.valid`` at the points.
+        (n, 3) bool: ``reduced.valid`` at the points. Plans evaluate every channel; a channel
+        that has no valid φd bin in a cell is evaluated over another channel's bins there.
     y, s2_noise : numpy.ndarray
         (n, 3) the data ``log(ρ̄ + ε)`` and its measurement-noise variance ``sigma_y²``.
     """
@@ -404,8 +422,6 @@ class Plan:
     """
 
     def __init__(self, spec: ModelSpec, scene: _Scene, *, eps: float = DEFAULT_EPS):
-        from bayesbrdf import kernels as kn
-
         if "auto" in spec.effects:
             raise BadInput(
                 "model still contains 'auto'; resolve it first with "
@@ -416,7 +432,6 @@ class Plan:
         if not (math.isfinite(eps) and eps > 0.0):
             raise BadInput(f"eps must be a positive number (1/sr), got {eps}")
         spec.validate()
-        self._kn = kn
         self.spec = spec
         self.scene = scene
         self.eps = float(eps)
@@ -459,7 +474,7 @@ class Plan:
 
     def _setup_diffraction(self) -> None:
         """The diffraction terms: one per channel, per band (and channel), or one achromatic."""
-        kn, spec = self._kn, self.spec
+        kn, spec = _kernels(), self.spec
         d = spec.diffraction
         self._diff_code = {None: kn.DIFF_NONE, "rayleigh-rice": kn.DIFF_RAYLEIGH_RICE}.get(
             d, kn.DIFF_PSD
@@ -491,7 +506,7 @@ class Plan:
             (T, n) F(λ_j) of each band term of a ``rayleigh-rice`` lobe with a metal in bands
             mode (its Q is spectral), else (0, 0).
         """
-        kn, spec = self._kn, self.spec
+        kn, spec = _kernels(), self.spec
         # The Fresnel factor exists when its parameters do (a specular lobe) or a metal fixes
         # it; the Rayleigh-Rice lobe's Q = F(θd) uses it too (as physics.lobes does).
         has_fresnel = spec.fresnel != "none" and (
@@ -535,7 +550,7 @@ class Plan:
         cos_h, sin_h = np.cos(th), np.sin(th)
         up = cos_h > 0.0
         cos_h_pos = np.where(up, cos_h, 1.0)
-        return self._kn.Points(
+        return _kernels().Points(
             cos2_h=cos_h * cos_h,
             sin2_h=sin_h * sin_h,
             tan2_h=np.where(up, (sin_h / cos_h_pos) ** 2, np.inf),
@@ -560,7 +575,7 @@ class Plan:
             samples = geo.quadrature
         elif self.spec.specular is not None and self.scene.phi_mode == "tabulated":
             nodes, coef = self._table(geo)
-        return self._kn.Samples(*samples, coef=coef), nodes
+        return _kernels().Samples(*samples, coef=coef), nodes
 
     def _table(self, geo: _Geometry):
         """The per-row cubic spline of log M in log α (built once per scene, NDF and masking).
@@ -574,7 +589,7 @@ class Plan:
         """
         from scipy.interpolate import CubicSpline
 
-        kn = self._kn
+        kn = _kernels()
         key = (self.spec.specular, self.spec.masking)
         if key not in geo.tables:
             nodes = np.linspace(*np.log(TABLE_ALPHA_RANGE), TABLE_NODES)
@@ -590,12 +605,12 @@ class Plan:
         return geo.tables[key]
 
     def _ndf_code(self) -> int:
-        kn = self._kn
+        kn = _kernels()
         codes = {None: kn.NDF_NONE, "ggx": kn.NDF_GGX, "beckmann": kn.NDF_BECKMANN}
         return codes[self.spec.specular]
 
     def _masking_code(self) -> int:
-        kn = self._kn
+        kn = _kernels()
         if self.spec.masking == "height-correlated":
             return kn.MASK_HEIGHT_CORRELATED
         return kn.MASK_SEPARABLE
@@ -641,7 +656,7 @@ class Plan:
         return np.repeat(self._column(theta, base)[:, None], 3, axis=1)
 
     def _walkers(self, theta: np.ndarray, sigma0=None):
-        kn = self._kn
+        kn = _kernels()
         spec = self.spec
         w = theta.shape[0]
         kd_pi = self._per_channel(theta, "kd") / np.pi if spec.has_lambert else np.zeros((w, 3))
@@ -747,7 +762,7 @@ class Plan:
         return np.ascontiguousarray(q), np.ascontiguousarray(expo), mix
 
     def _run(self, mode: int, theta: np.ndarray, sigma0=None, data=None) -> tuple:
-        kn = self._kn
+        kn = _kernels()
         wk = self._walkers(theta, sigma0)
         w = theta.shape[0]
         sw = kn.Switches(mode=mode, **self._switches)
@@ -794,7 +809,7 @@ class Plan:
         """
         theta = self._theta(theta)
         self._check_domain_strict(theta)
-        out, _ = self._run(self._kn.MODE_RHO, theta)
+        out, _ = self._run(_kernels().MODE_RHO, theta)
         return _checked(out[0], "evaluate")
 
     def evaluate_components(self, theta) -> dict[str, np.ndarray]:
@@ -807,7 +822,7 @@ class Plan:
         """
         theta = self._theta(theta)
         self._check_domain_strict(theta)
-        out, _ = self._run(self._kn.MODE_COMPONENTS, theta)
+        out, _ = self._run(_kernels().MODE_COMPONENTS, theta)
         names = []
         if self.spec.has_lambert:
             names.append((0, "lambert"))
@@ -902,7 +917,7 @@ class GaussianData:
         self.plan = plan
         self.mask = m.copy()
         self._s2_min = float(s2[m].min()) if m.any() else np.inf
-        self._data = plan._kn.Data(
+        self._data = _kernels().Data(
             y=np.ascontiguousarray(np.where(m, y, 0.0).T),
             s2_noise=np.ascontiguousarray(np.where(m, s2, 0.0).T),
             mask=np.ascontiguousarray(m.T),
@@ -920,11 +935,11 @@ class GaussianData:
         if not ok.any():
             return ok, None
         out, partial = plan._run(mode, theta[ok], sigma0[ok], self._data)
-        return ok, (partial.sum(axis=1) if mode == plan._kn.MODE_LOGLIKE else out[0])
+        return ok, (partial.sum(axis=1) if mode == _kernels().MODE_LOGLIKE else out[0])
 
     def loglike(self, theta, sigma0) -> np.ndarray:
         """(W,) Gaussian log-likelihood per walker; see :meth:`Plan.gaussian_loglike`."""
-        ok, values = self._run(self.plan._kn.MODE_LOGLIKE, theta, sigma0)
+        ok, values = self._run(_kernels().MODE_LOGLIKE, theta, sigma0)
         result = np.full(ok.shape, -np.inf)
         if values is not None:
             result[ok] = values
@@ -932,7 +947,7 @@ class GaussianData:
 
     def pointwise(self, theta, sigma0) -> np.ndarray:
         """(W, n_points, 3) terms of :meth:`loglike`, 0 where masked."""
-        ok, values = self._run(self.plan._kn.MODE_POINTWISE, theta, sigma0)
+        ok, values = self._run(_kernels().MODE_POINTWISE, theta, sigma0)
         result = np.empty((ok.size, self.plan.n_points, 3))
         result[~ok] = np.where(self.mask, -np.inf, 0.0)
         if values is not None:

@@ -460,3 +460,22 @@ def test_channels_with_different_bin_sets_get_their_own_rows(reduced):
     np.testing.assert_array_equal(rows_per_point, np.where(differs, 2, 1))
     assert np.all(geo.row_of[0] == geo.row_of[1])
     np.testing.assert_array_equal(geo.row_of[2] != geo.row_of[0], differs)
+
+
+def test_a_forked_child_evaluates_with_its_own_threads(reduced):
+    """The thread pool does not survive a fork; the child must not wait for it forever."""
+    import multiprocessing
+
+    spec = ModelSpec.parse("lambert+ggx")
+    plan = compile_plan(spec, DirectionScene([0.1, 0.2], [0.3, 0.4], [0.5, 0.6]))
+    theta = _theta(spec, _params(spec, 2, seed=20))
+    before = get_num_threads()
+    set_num_threads(2)
+    try:
+        expected = plan.evaluate(theta)  # the parent's pool now exists
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(1) as pool:
+            got = pool.apply_async(plan.evaluate, (theta,)).get(timeout=60)
+    finally:
+        set_num_threads(before)
+    np.testing.assert_array_equal(got, expected)
