@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesbrdf.atomic import atomic_path
+from bayesbrdf.cli.args import parse_wavelengths
 from bayesbrdf.cli.output import emit
 from bayesbrdf.errors import BadInput
 from bayesbrdf.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
@@ -57,23 +58,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--free-wavelengths", action="store_const", const=True, default=None)
 
 
-def _parse_wavelengths(text: str) -> list[float]:
-    from bayesbrdf.physics.spectral import EFFECTIVE_WAVELENGTHS
-
-    if text in EFFECTIVE_WAVELENGTHS:
-        return list(EFFECTIVE_WAVELENGTHS[text])
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != 3:
-        raise BadInput(
-            f"--wavelengths {text!r}: give three values in µm (e.g. 0.645,0.526,0.444) or one "
-            f"of {', '.join(EFFECTIVE_WAVELENGTHS)}"
-        )
-    return values
-
-
 def _merge_options(args: argparse.Namespace, doc: dict, where: str) -> dict:
     """Model options from the command line and the params file; conflicts are errors."""
     cli = {
@@ -82,7 +66,7 @@ def _merge_options(args: argparse.Namespace, doc: dict, where: str) -> dict:
         "masking": args.masking,
         "channel_amplitudes": args.channel_amplitudes,
         "spectral": args.spectral,
-        "wavelengths": None if args.wavelengths is None else _parse_wavelengths(args.wavelengths),
+        "wavelengths": None if args.wavelengths is None else parse_wavelengths(args.wavelengths),
         "metal": args.metal,
         "free_ks": args.free_ks,
         "free_wavelengths": args.free_wavelengths,

@@ -1,0 +1,25 @@
+"""``bayesbrdf summarize``: the summary of a saved run (the same as ``fit`` prints)."""
+
+import argparse
+
+from bayesbrdf.cli.output import emit
+
+__all__ = ["HELP", "add_arguments", "run"]
+
+HELP = "print the posterior summary of a saved run (RUN.nc)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``summarize RUN.nc``."""
+    parser.add_argument("run", metavar="RUN.nc", help="a run written by 'bayesbrdf fit'")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read the run, summarise it."""
+    from bayesbrdf.cli.fit import format_summary
+    from bayesbrdf.fit import run_summary
+    from bayesbrdf.inference.results import read_run
+
+    summary = run_summary(read_run(args.run))
+    emit(args, summary, format_summary(summary))
+    return 0

@@ -1,0 +1,250 @@
+"""MAP start and overdispersed ensemble starts (DESIGN §6).
+
+Everything here works in sampler coordinates ``z`` on a vectorised log posterior
+``log_post(z: (W, P)) -> (W,)``; the batch dimension is used to evaluate all finite-difference
+perturbations of a gradient or Hessian in one call.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MapResult", "ensemble_starts", "find_map", "hessian"]
+
+LogPost = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """The best optimum found and the other local optima.
+
+    Attributes
+    ----------
+    z : numpy.ndarray
+        (P,) the maximum a posteriori point, sampler coordinates.
+    log_post : float
+        Its log posterior.
+    optima : numpy.ndarray
+        (M, P) every local optimum found, best first.
+    optima_log_post : numpy.ndarray
+        (M,) their log posteriors.
+    n_evaluations : int
+        Number of log-posterior rows evaluated.
+    """
+
+    z: np.ndarray
+    log_post: float
+    optima: np.ndarray
+    optima_log_post: np.ndarray
+    n_evaluations: int
+
+
+def _gradient(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray]:
+    """Value and central-difference gradient of ``log_post`` at ``z``, in one batched call."""
+    p = z.size
+    rows = np.repeat(z[None, :], 2 * p + 1, axis=0)
+    idx = np.arange(p)
+    rows[1 + idx, idx] += h
+    rows[1 + p + idx, idx] -= h
+    v = log_post(rows)
+    return float(v[0]), (v[1 : p + 1] - v[p + 1 :]) / (2.0 * h)
+
+
+def hessian(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Hessian of ``log_post`` at ``z`` by central second differences (one batched call)."""
+    p = z.size
+    pairs = [(i, j) for i in range(p) for j in range(i, p)]
+    signs = ((1, 1), (1, -1), (-1, 1), (-1, -1))
+    rows = np.repeat(z[None, :], 4 * len(pairs), axis=0)
+    for n, (i, j) in enumerate(pairs):
+        for s, (si, sj) in enumerate(signs):
+            rows[4 * n + s, i] += si * h[i]
+            rows[4 * n + s, j] += sj * h[j]
+    v = log_post(rows).reshape(len(pairs), 4)
+    hess = np.empty((p, p))
+    for n, (i, j) in enumerate(pairs):
+        hess[i, j] = hess[j, i] = (v[n, 0] - v[n, 1] - v[n, 2] + v[n, 3]) / (4.0 * h[i] * h[j])
+    return hess
+
+
+def find_map(
+    log_post: LogPost,
+    candidates: np.ndarray,
+    *,
+    bounds: np.ndarray,
+    n_starts: int = 4,
+    maxiter: int = 150,
+    newton_steps: int = 8,
+) -> MapResult:
+    """Maximise the log posterior from the best few of many candidate points.
+
+    Parameters
+    ----------
+    log_post : callable
+        Vectorised log posterior in sampler coordinates.
+    candidates : numpy.ndarray
+        (C, P) candidate points (e.g. prior draws); the ``n_starts`` best, at least a few
+        prior widths apart, start L-BFGS-B runs.
+    bounds : numpy.ndarray
+        (P, 2) bounds of the support in sampler coordinates (may be infinite).
+    n_starts : int
+        Number of local optimisations.
+    maxiter : int
+        Iteration cap per L-BFGS-B run.
+    newton_steps : int
+        Newton iterations (finite-difference Hessian, backtracking) that polish the best
+        optimum: posteriors of thousands of cells are narrow and ill-conditioned, where
+        L-BFGS-B crawls and Newton converges in a few steps.
+
+    Returns
+    -------
+    MapResult
+    """
+    from scipy.optimize import minimize
+
+    values = log_post(candidates)
+    n_eval = len(candidates)
+    finite = np.isfinite(values)
+    if not finite.any():
+        raise RuntimeError("no candidate start has a finite log posterior")
+    order = np.argsort(-np.where(finite, values, -np.inf))
+    order = order[: max(n_starts, 1) * 4]
+    chosen = order[:n_starts]
+
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    h = 1e-5 * np.maximum(width, 1.0)
+    # Keep finite-difference stencils inside the support.
+    inner = np.column_stack([lo + 2 * h, hi - 2 * h])
+
+    optima, opt_vals = [], []
+    for c in chosen:
+        counter = {"n": 0}
+
+        def fun(z, counter=counter):
+            v, g = _gradient(log_post, z, h)
+            counter["n"] += 2 * z.size + 1
+            if not np.isfinite(v):
+                return 1e300, np.zeros_like(z)
+            return -v, -np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
+
+        z0 = np.clip(candidates[c], inner[:, 0], inner[:, 1])
+        res = minimize(
+            fun,
+            z0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[tuple(b) for b in inner],
+            options={"maxiter": maxiter},
+        )
+        n_eval += counter["n"]
+        optima.append(res.x)
+        opt_vals.append(-res.fun)
+    optima = np.asarray(optima)
+    opt_vals = np.asarray(opt_vals)
+    top = int(np.argmax(opt_vals))
+    optima[top], opt_vals[top], n_newton = _newton(log_post, optima[top], inner, h, newton_steps)
+    n_eval += n_newton
+    best = np.argsort(-opt_vals)
+    return MapResult(
+        z=optima[best[0]],
+        log_post=float(opt_vals[best[0]]),
+        optima=optima[best],
+        optima_log_post=opt_vals[best],
+        n_evaluations=n_eval,
+    )
+
+
+def _newton(
+    log_post: LogPost, z: np.ndarray, inner: np.ndarray, h: np.ndarray, steps: int
+) -> tuple[np.ndarray, float, int]:
+    """Damped Newton ascent from ``z``, kept inside ``inner``; returns (z, value, evaluations)."""
+    f, g = _gradient(log_post, z, h)
+    n_eval = 2 * z.size + 1
+    for _ in range(steps):
+        hess = hessian(log_post, z, h)
+        n_eval += 2 * z.size * (z.size + 1)
+        vals, vecs = np.linalg.eigh(-0.5 * (hess + hess.T))
+        vals = np.maximum(vals, 1e-8 * max(vals.max(), 1e-300))
+        step = vecs @ ((vecs.T @ g) / vals)
+        t, improved = 1.0, False
+        for _ in range(20):
+            cand = np.clip(z + t * step, inner[:, 0], inner[:, 1])
+            fc = float(log_post(cand[None])[0])
+            n_eval += 1
+            if np.isfinite(fc) and fc > f:
+                improved = True
+                break
+            t *= 0.5
+        if not improved:
+            break
+        gain = fc - f
+        z, f = cand, fc
+        f, g = _gradient(log_post, z, h)
+        n_eval += 2 * z.size + 1
+        if gain < 1e-6:
+            break
+    return z, f, n_eval
+
+
+def ensemble_starts(
+    log_post: LogPost,
+    map_result: MapResult,
+    *,
+    n_ensembles: int,
+    n_walkers: int,
+    bounds: np.ndarray,
+    rng: np.random.Generator,
+    inflate: float = 4.0,
+    ball: float = 1e-2,
+) -> np.ndarray:
+    """Overdispersed starting points: one centre per ensemble, walkers in a small ball around it.
+
+    Each ensemble's centre is a draw from the Laplace approximation at the MAP with its
+    covariance inflated by ``inflate`` (DESIGN §6), redrawn until its log posterior is finite.
+    Walkers sit in a ball of ``ball`` times the Laplace standard deviations around the centre,
+    every one inside the support with a finite log posterior.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_ensembles, n_walkers, P) starting points in sampler coordinates.
+    """
+    z0 = map_result.z
+    p = z0.size
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    h = 1e-4 * np.maximum(width, 1.0)
+    cov = _laplace_covariance(hessian(log_post, z0, h), width)
+    chol = np.linalg.cholesky(inflate * cov)
+    sd = np.sqrt(np.diag(cov))
+
+    def draw(centre, scale_chol, n):
+        out = np.empty((0, p))
+        for _ in range(200):
+            cand = centre + rng.standard_normal((4 * n, p)) @ scale_chol.T
+            inside = np.all((cand > lo) & (cand < hi), axis=1)
+            cand = cand[inside]
+            if len(cand):
+                cand = cand[np.isfinite(log_post(cand))]
+            out = np.vstack([out, cand])
+            if len(out) >= n:
+                return out[:n]
+        raise RuntimeError("could not place starting points with a finite log posterior")
+
+    starts = np.empty((n_ensembles, n_walkers, p))
+    for k in range(n_ensembles):
+        centre = draw(z0, chol, 1)[0]
+        starts[k] = draw(centre, np.diag(ball * sd), n_walkers)
+    return starts
+
+
+def _laplace_covariance(hess: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Inverse of the negative Hessian, with eigenvalues clipped so it is positive definite."""
+    a = -0.5 * (hess + hess.T)
+    a = np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
+    vals, vecs = np.linalg.eigh(a)
+    floor = 1.0 / (0.1 * np.max(width)) ** 2  # no direction wider than a tenth of the support
+    vals = np.maximum(vals, floor)
+    return (vecs / vals) @ vecs.T
