@@ -81,7 +81,7 @@ _INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
 
 
 class Switches(NamedTuple):
-    """What a plan evaluates (ints; see the ``*_`` constants of this module)."""
+    """What a plan evaluates: ints, the ``MODE_*``, ``NDF_*``, ``FRESNEL_*``... constants."""
 
     mode: int
     tile: int
@@ -90,7 +90,7 @@ class Switches(NamedTuple):
     masking: int
     fresnel: int
     diffraction: int
-    #: rayleigh-rice only: multiply by the Fresnel factor Q = F(θd) of the specular lobe.
+    #: rayleigh-rice only: multiply by the model's Fresnel factor, Q = F(θd).
     rr_fresnel: int
     #: 1 when the specular φd means come from the α spline (with direct sums as fallback).
     table: int
@@ -151,7 +151,9 @@ class Data(NamedTuple):
     mask: np.ndarray  # bool
 
 
-# ---- vectorisable exp and log (fdlibm e_exp.c / e_log.c coefficients) -----------------------
+# ---- vectorisable exp and log ----------------------------------------------------------------
+# The polynomials and constants of fdlibm's e_exp.c and e_log.c (Sun Microsystems, freely
+# distributable), as in most libms.
 
 _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10

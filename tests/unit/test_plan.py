@@ -422,6 +422,30 @@ def test_no_nan_anywhere_over_the_prior_ranges(variant, u):
     assert np.isfinite(ll[0])
 
 
+_REDUCED_PLANS = {}
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    phi_mode=st.sampled_from(["tabulated", "quadrature"]),
+    u=st.lists(st.sampled_from([0.0, 1.0]) | st.floats(0.0, 1.0), min_size=11, max_size=11),
+)
+def test_no_nan_on_the_reduced_grid_over_the_prior_ranges(reduced, phi_mode, u):
+    """θd up to 89.5°, θh from 0.003°, partly measurable cells, α down to 1e-4, b f ≫ 1."""
+    spec = ModelSpec.parse("lambert+ggx+diffraction")
+    if phi_mode not in _REDUCED_PLANS:
+        scene = ReducedScene(reduced, phi_mode=phi_mode)
+        _REDUCED_PLANS[phi_mode] = (scene, compile_plan(spec, scene))
+    scene, plan = _REDUCED_PLANS[phi_mode]
+    theta = _theta(
+        spec, [{k: _prior_value(k, u[i], False) for i, k in enumerate(spec.parameter_names)}]
+    )
+    rho = plan.evaluate(theta)
+    assert np.all(np.isfinite(rho)) and np.all(rho >= 0)
+    ll = plan.gaussian_loglike(theta, 0.05, scene.y, scene.s2_noise, scene.channel_mask)
+    assert np.isfinite(ll[0])
+
+
 # ---- bad input and layering -------------------------------------------------------------------
 
 
