@@ -75,6 +75,7 @@ _THREADS: int | None = None
 _POOL: ThreadPoolExecutor | None = None
 _POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()
+_BLOCKS_PER_THREAD = 4
 
 
 def set_num_threads(n: int | None) -> None:
@@ -114,7 +115,11 @@ os.register_at_fork(after_in_child=_forget_pool)
 
 
 def _in_threads(fn: Callable[[int, int], None]) -> None:
-    """Run ``fn(block, n_blocks)`` for every block, one per thread (the kernels drop the GIL)."""
+    """Run ``fn(block, n_blocks)`` for every block on the plan threads (the kernels drop the GIL).
+
+    There are a few blocks per thread, handed out as threads come free, so that a thread the
+    operating system holds back (a busy machine) does not hold up the whole call.
+    """
     global _POOL, _POOL_SIZE
     n = get_num_threads()
     if n == 1:
@@ -125,8 +130,15 @@ def _in_threads(fn: Callable[[int, int], None]) -> None:
             _POOL = ThreadPoolExecutor(max_workers=n - 1, thread_name_prefix="bayesbrdf-plan")
             _POOL_SIZE = n - 1
         pool = _POOL
-    futures = [pool.submit(fn, b, n) for b in range(1, n)]
-    fn(0, n)
+    n_blocks = _BLOCKS_PER_THREAD * n
+    blocks = iter(range(n_blocks))  # shared: each next() is atomic under the GIL
+
+    def work() -> None:
+        for b in blocks:
+            fn(b, n_blocks)
+
+    futures = [pool.submit(work) for _ in range(n - 1)]
+    work()
     for f in futures:
         f.result()
 
