@@ -128,6 +128,17 @@ def reduced():
     return reduce_table(_table(), min_count=1, var_quantile=1.0, theta_d_cut_deg=90.0)
 
 
+_SCENES = {}
+
+
+def _scene(reduced, phi_mode="tabulated", K=4):
+    """Scenes of the module's reduction, built once (their α tables are cached inside)."""
+    key = (id(reduced), phi_mode, K)
+    if key not in _SCENES:  # holding `reduced` keeps its id from being reused
+        _SCENES[key] = (reduced, ReducedScene(reduced, phi_mode=phi_mode, K=K))
+    return _SCENES[key][1]
+
+
 def _reduced_oracle(spec, params, scene, points):
     """Mean of lobes.evaluate over each (cell, channel)'s valid φd bins, at some points."""
     red = scene.reduced
@@ -145,7 +156,7 @@ def _reduced_oracle(spec, params, scene, points):
 
 
 def test_reduced_scene_points_are_the_valid_cells(reduced):
-    scene = ReducedScene(reduced)
+    scene = _scene(reduced)
     assert np.array_equal(scene.cells, np.argwhere(reduced.valid.any(axis=2)))
     np.testing.assert_array_equal(scene.channel_mask, reduced.valid[tuple(scene.cells.T)])
     np.testing.assert_array_equal(scene.theta_h, reduced.theta_h[scene.cells[:, 0]])
@@ -157,7 +168,7 @@ def test_reduced_scene_points_are_the_valid_cells(reduced):
 @pytest.mark.parametrize(("model", "options"), VARIANTS[:12])
 def test_all_bins_plan_is_the_mean_of_the_reference_over_valid_bins(reduced, model, options):
     spec = _spec(model, options)
-    scene = ReducedScene(reduced, phi_mode="all-bins")
+    scene = _scene(reduced, phi_mode="all-bins")
     plan = compile_plan(spec, scene)
     params = _params(spec, 2, seed=5)
     rho = plan.evaluate(_theta(spec, params))
@@ -178,8 +189,8 @@ def test_tabulated_phi_mean_is_within_1e4_of_all_bins_in_every_cell(reduced, ndf
         i, j = np.indices(reduced.valid.shape[:2])
         reduced = replace(reduced, valid=reduced.valid & ((i + 2 * j) % 7 == 0)[..., None])
     spec = ModelSpec.parse(ndf, fresnel="none", masking=masking)
-    exact = compile_plan(spec, ReducedScene(reduced, phi_mode="all-bins"))
-    table = compile_plan(spec, ReducedScene(reduced, phi_mode="tabulated"))
+    exact = compile_plan(spec, _scene(reduced, phi_mode="all-bins"))
+    table = compile_plan(spec, _scene(reduced, phi_mode="tabulated"))
     rng = np.random.default_rng(7)
     alpha = np.concatenate([[1e-4, 1.17e-4, 0.5, 1.0], np.exp(rng.uniform(np.log(1e-4), 0, 12))])
     theta = np.stack([alpha, np.ones_like(alpha)], axis=1)  # (alpha, ks)
@@ -196,8 +207,8 @@ def test_tabulated_phi_mean_is_within_1e4_of_all_bins_in_every_cell(reduced, ndf
 
 def test_tabulated_outside_the_alpha_range_sums_all_bins(reduced):
     spec = ModelSpec.parse("lambert+ggx")
-    exact = compile_plan(spec, ReducedScene(reduced, phi_mode="all-bins"))
-    table = compile_plan(spec, ReducedScene(reduced, phi_mode="tabulated"))
+    exact = compile_plan(spec, _scene(reduced, phi_mode="all-bins"))
+    table = compile_plan(spec, _scene(reduced, phi_mode="tabulated"))
     theta = _theta(spec, _params(spec, 2, seed=8))
     theta[:, spec.parameter_names.index("alpha")] = [5e-5, 2.5]
     np.testing.assert_allclose(table.evaluate(theta), exact.evaluate(theta), rtol=1e-13)
@@ -206,15 +217,15 @@ def test_tabulated_outside_the_alpha_range_sums_all_bins(reduced):
 def test_quadrature_with_more_samples_than_bins_is_all_bins(reduced):
     spec = ModelSpec.parse("lambert+ggx+rayleigh-rice")
     theta = _theta(spec, _params(spec, 2, seed=9))
-    exact = compile_plan(spec, ReducedScene(reduced, phi_mode="all-bins")).evaluate(theta)
-    quad = compile_plan(spec, ReducedScene(reduced, phi_mode="quadrature", K=180)).evaluate(theta)
+    exact = compile_plan(spec, _scene(reduced, phi_mode="all-bins")).evaluate(theta)
+    quad = compile_plan(spec, _scene(reduced, phi_mode="quadrature", K=180)).evaluate(theta)
     np.testing.assert_allclose(quad, exact, rtol=1e-12)
 
 
 def test_quadrature_samples_each_run_of_valid_bins_at_its_mean_phi(reduced):
     """K = 2 over a full cell: two runs of 90 bins, at their mean φd, weight ½ each."""
     spec = ModelSpec.parse("ggx", fresnel="none")
-    scene = ReducedScene(reduced, phi_mode="quadrature", K=2)
+    scene = _scene(reduced, phi_mode="quadrature", K=2)
     plan = compile_plan(spec, scene)
     p = int(np.flatnonzero((scene.cells[:, 0] == 30) & (scene.cells[:, 1] == 20))[0])
     assert reduced.bins[30, 20, :, 0].all()
@@ -282,7 +293,7 @@ def test_raw_scene_evaluates_each_bin_at_its_angles():
 def test_a_pruned_plan_equals_the_full_plan_with_the_effect_at_zero(reduced, effect, zero):
     full_spec = ModelSpec.parse("lambert+ggx+diffraction")
     pruned_spec = full_spec.without(effect)
-    scene = ReducedScene(reduced)
+    scene = _scene(reduced)
     params = _params(full_spec, 3, seed=15)
     for p in params:
         p.update(dict.fromkeys(zero, 0.0))
@@ -299,7 +310,7 @@ def _numpy_loglike(rho, sigma0, y, s2, mask, eps):
 
 def test_gaussian_loglike_and_pointwise_match_numpy(reduced):
     spec = ModelSpec.parse("lambert+ggx+diffraction")
-    scene = ReducedScene(reduced)
+    scene = _scene(reduced)
     plan = compile_plan(spec, scene, eps=1e-3)
     theta = _theta(spec, _params(spec, 5, seed=16))
     rng = np.random.default_rng(17)
@@ -327,7 +338,7 @@ def test_gaussian_loglike_and_pointwise_match_numpy(reduced):
 
 def test_walkers_outside_the_physical_ranges_get_minus_infinity(reduced):
     spec = ModelSpec.parse("lambert+ggx+diffraction")
-    scene = ReducedScene(reduced)
+    scene = _scene(reduced)
     plan = compile_plan(spec, scene)
     theta = _theta(spec, _params(spec, 4, seed=18))
     names = spec.parameter_names
@@ -345,7 +356,7 @@ def test_walkers_outside_the_physical_ranges_get_minus_infinity(reduced):
 
 def test_results_do_not_depend_on_the_number_of_threads(reduced):
     spec = ModelSpec.parse("lambert+ggx+diffraction")
-    scene = ReducedScene(reduced, phi_mode="quadrature", K=4)
+    scene = _scene(reduced, phi_mode="quadrature", K=4)
     plan = compile_plan(spec, scene)
     theta = _theta(spec, _params(spec, 7, seed=19))
     before = get_num_threads()
@@ -434,7 +445,7 @@ def test_no_nan_on_the_reduced_grid_over_the_prior_ranges(reduced, phi_mode, u):
     """θd up to 89.5°, θh from 0.003°, partly measurable cells, α down to 1e-4, b f ≫ 1."""
     spec = ModelSpec.parse("lambert+ggx+diffraction")
     if phi_mode not in _REDUCED_PLANS:
-        scene = ReducedScene(reduced, phi_mode=phi_mode)
+        scene = _scene(reduced, phi_mode=phi_mode)
         _REDUCED_PLANS[phi_mode] = (scene, compile_plan(spec, scene))
     scene, plan = _REDUCED_PLANS[phi_mode]
     theta = _theta(
@@ -476,7 +487,7 @@ def test_importing_the_plan_module_does_not_import_numba():
 
 
 def test_channels_with_different_bin_sets_get_their_own_rows(reduced):
-    scene = ReducedScene(reduced)
+    scene = _scene(reduced)
     geo = scene._geometry
     differs = np.any(reduced.bins[..., 2] != reduced.bins[..., 0], axis=2)[tuple(scene.cells.T)]
     assert differs.any()
