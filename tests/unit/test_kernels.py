@@ -11,20 +11,21 @@ from bayesbrdf.physics.fresnel import fresnel_conductor, fresnel_dielectric
 from bayesbrdf.physics.ndf import smith_g
 
 
-@njit(cache=True)
+@njit
+def _map(fn, x):
+    """``fn`` (a compiled scalar function) applied to every element of ``x``."""
+    out = np.empty_like(x)
+    for i in range(x.size):
+        out[i] = fn(x[i])
+    return out
+
+
 def _map_exp(x):
-    out = np.empty_like(x)
-    for i in range(x.size):
-        out[i] = kn.exp_(x[i])
-    return out
+    return _map(kn.exp_, x)
 
 
-@njit(cache=True)
 def _map_log(x):
-    out = np.empty_like(x)
-    for i in range(x.size):
-        out[i] = kn.log_(x[i])
-    return out
+    return _map(kn.log_, x)
 
 
 @njit(cache=True)
