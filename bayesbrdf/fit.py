@@ -86,10 +86,10 @@ class FitOptions:
 #: ``--quick``: a short but real run (converged is reported honestly).
 QUICK = {
     "walkers": 0,
-    "ensembles": 4,
-    "max_steps": 400,
-    "chunk": 200,
-    "n_candidates": 400,
+    "ensembles": 2,
+    "max_steps": 200,
+    "chunk": 100,
+    "n_candidates": 300,
     "n_map_starts": 2,
 }
 

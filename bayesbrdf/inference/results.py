@@ -30,7 +30,6 @@ instead; pass its ``ELPDData`` (not the DataTree) to ``arviz_stats.compare``.
 import datetime
 import json
 import math
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
@@ -46,6 +45,7 @@ from bayesbrdf.inference import diagnostics
 if TYPE_CHECKING:
     import xarray
 
+    from bayesbrdf.inference.psis import LooResult
     from bayesbrdf.inference.sampling import SamplingResult
 
 __all__ = [
@@ -470,31 +470,31 @@ def _reff(dt: "xarray.DataTree", n_samples: int) -> float:
     return float(min(1.0, np.mean(ess) / n_samples))
 
 
-def compute_loo(dt: "xarray.DataTree"):
-    """PSIS-LOO of a run (``arviz_stats.loo``, pointwise), with the r_eff of the thinned draws.
+def compute_loo(dt: "xarray.DataTree") -> "LooResult":
+    """PSIS-LOO of a run, pointwise, with the r_eff of the thinned draws.
+
+    Uses :func:`bayesbrdf.inference.psis.psis_loo`, the estimator of ``arviz_stats.loo``
+    vectorised over observations (arviz-stats loops over the ~20,000 observations of a MERL
+    fit in Python, which takes about a minute).
 
     Returns
     -------
-    arviz_stats.utils.ELPDData
-        Usable by ``arviz_stats.compare``.
+    LooResult
 
     Raises
     ------
     BadInput
         When the run has no ``log_likelihood`` group.
     """
-    import arviz_stats
+    from bayesbrdf.inference.psis import psis_loo
 
     if "log_likelihood" not in dt.children:
         raise BadInput("the run has no log_likelihood group; LOO needs one")
     ll = dt["log_likelihood"]
-    n_samples = int(ll.sizes["chain"] * ll.sizes["draw"])
-    with warnings.catch_warnings():
-        # arviz warns when some Pareto k is high; loo_summary reports k itself.
-        warnings.filterwarnings(
-            "ignore", message="Estimated shape parameter of Pareto", category=UserWarning
-        )
-        return arviz_stats.loo(dt, pointwise=True, reff=_reff(dt, n_samples))
+    (var,) = list(ll.data_vars)
+    values = np.asarray(ll[var].values, dtype=float)
+    n_samples = int(values.shape[0] * values.shape[1])
+    return psis_loo(values.reshape(n_samples, -1), reff=_reff(dt, n_samples))
 
 
 def loo_summary(dt: "xarray.DataTree") -> dict[str, Any]:
@@ -509,18 +509,18 @@ def loo_summary(dt: "xarray.DataTree") -> dict[str, Any]:
         ``n_obs``.
     """
     res = compute_loo(dt)
-    k = np.asarray(res.pareto_k.values, dtype=float).ravel()
+    k = res.pareto_k
     k_max = float(np.max(k))
     return {
         "elpd": float(res.elpd),
         "se": float(res.se),
-        "p_loo": float(res.p),
+        "p_loo": float(res.p_loo),
         "pareto_k_max": k_max,
         "n_high_k": int(np.sum(k > HIGH_K)),
         "k_threshold": float(res.good_k),
         "reliable": bool(k_max <= res.good_k),
         "n_draws": int(res.n_samples),
-        "n_obs": int(res.n_data_points),
+        "n_obs": int(res.elpd_i.size),
     }
 
 
@@ -530,4 +530,4 @@ def pointwise_elpd(dt: "xarray.DataTree") -> np.ndarray:
     Two runs on the same observations give paired differences ``a - b`` whose standard error
     is ``sqrt(n) * std(a - b)`` (DESIGN §7).
     """
-    return np.asarray(compute_loo(dt).elpd_i.values, dtype=float).ravel()
+    return compute_loo(dt).elpd_i
