@@ -90,7 +90,8 @@ def psis_loo(log_lik: np.ndarray, reff: float = 1.0) -> LooResult:
 
     ll = np.asarray(log_lik, dtype=float)
     n_s, n = ll.shape
-    tail = int(np.ceil(min(0.2 * n_s, 3.0 * np.sqrt(n_s / reff))))
+    # Tail length as arviz-stats 1.x chooses it.
+    tail = int(np.floor(3.0 * np.sqrt(n_s / reff) if n_s * reff > 225 else n_s / 5))
     lw = -ll.T  # (n, S) log importance ratios
     lw = lw - lw.max(axis=1, keepdims=True)
     order = np.argsort(lw, axis=1)
