@@ -264,6 +264,7 @@ class LogPosterior:
         self.mixture_prior = mixture_prior
         self.names = expected
         self.n_physical = len(plan.parameter_names)
+        self._gaussian = plan.gaussian(data.y, data.s2_noise, data.mask)
 
     def natural(self, z: np.ndarray) -> np.ndarray:
         """Natural-unit parameters from sampler coordinates."""
@@ -288,18 +289,15 @@ class LogPosterior:
         theta, sigma0 = self._split(x)
         rho = self.plan.evaluate(theta)
         if self.likelihood == "normal":  # the fused kernel beats numpy on the same rho
-            d = self.data
-            ll = self.plan.gaussian_loglike(theta, sigma0, d.y, d.s2_noise, d.mask)
+            ll = self._gaussian.loglike(theta, sigma0)
         else:
             ll = np.sum(self._pointwise_from_rho(rho, sigma0), axis=(1, 2))
         return ll + self.beta * self.dominance(rho)
 
     def log_likelihood(self, x: np.ndarray) -> np.ndarray:
         """Log-likelihood per walker, natural-unit ``x`` of shape ``(W, P)``."""
-        theta, sigma0 = self._split(x)
-        d = self.data
         if self.likelihood == "normal":
-            return self.plan.gaussian_loglike(theta, sigma0, d.y, d.s2_noise, d.mask)
+            return self._gaussian.loglike(*self._split(x))
         return np.sum(self.pointwise(x), axis=(1, 2))
 
     def pointwise(self, x: np.ndarray) -> np.ndarray:
@@ -307,7 +305,7 @@ class LogPosterior:
         theta, sigma0 = self._split(x)
         d = self.data
         if self.likelihood == "normal":
-            return self.plan.gaussian_pointwise(theta, sigma0, d.y, d.s2_noise, d.mask)
+            return self._gaussian.pointwise(theta, sigma0)
         if self.likelihood == "student-t":
             return self._pointwise_from_rho(self.plan.evaluate(theta), sigma0)
         s2 = sigma0[:, None, None] ** 2 + d.s2_noise[None]
