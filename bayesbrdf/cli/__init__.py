@@ -20,7 +20,7 @@ from bayesbrdf.errors import BadInput, WorkFailed
 __all__ = ["COMMANDS", "main"]
 
 #: Sub-commands, in the order ``--help`` lists them; each is a module of this package.
-COMMANDS = ("info", "synth", "eval", "dettest", "fit", "summarize", "bench")
+COMMANDS = ("demo", "info", "synth", "eval", "dettest", "fit", "summarize", "render", "bench")
 
 
 class _Parser(argparse.ArgumentParser):
