@@ -1,0 +1,163 @@
+"""``bayesbrdf render SOURCE [--run RUN.nc] --out PNG``: lit spheres (the 2015 paper's fig. 2(b)).
+
+The PNG holds one row of spheres per light and, left to right, the measured sphere (MERL bins
+looked up as MERL's reader does; masked bins black), the model sphere (posterior mean of
+``--run``, or the generating parameters of a ``synthetic:`` source without a run) and, with a
+run, the posterior sd of the rendered radiance. Each sphere is ``--size`` pixels wide, so the
+image is (lights × size) by (panels × size) pixels. See :mod:`bayesbrdf.render`.
+"""
+
+import argparse
+from pathlib import Path
+
+from bayesbrdf.cli.args import add_source_argument, open_source_from_args
+from bayesbrdf.cli.output import emit
+from bayesbrdf.errors import BadInput
+
+__all__ = ["HELP", "add_arguments", "parse_light", "render_text", "run"]
+
+HELP = "render lit spheres: measured beside the posterior-mean model (and its sd)"
+
+
+def parse_light(text: str) -> tuple[float, float]:
+    """``θ,φ`` in degrees -> a pair (BadInput otherwise)."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise BadInput(
+            f"--light-angles {text!r}: give θ,φ in degrees, e.g. 45,0 (several: 45,0 30,90)"
+        ) from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``SOURCE``, ``--run``, ``--out``, ``--light-angles``, ``--size``, ``--draws``."""
+    from bayesbrdf.render import DEFAULT_SIZE
+
+    add_source_argument(parser)
+    parser.add_argument(
+        "--run",
+        metavar="RUN.nc",
+        help="a fitted run: its posterior mean (and sd); default: a synthetic source's truth",
+    )
+    parser.add_argument("--out", required=True, metavar="PNG", help="the image to write")
+    parser.add_argument(
+        "--light-angles",
+        nargs="+",
+        default=["45,0"],
+        metavar="θ,φ",
+        help="directional lights in degrees (θ from the view axis, φ from +x), one row of "
+        "spheres each (default 45,0)",
+    )
+    parser.add_argument(
+        "--size",
+        type=int,
+        default=DEFAULT_SIZE,
+        metavar="N",
+        help=f"sphere diameter in pixels (default {DEFAULT_SIZE})",
+    )
+    parser.add_argument(
+        "--draws",
+        type=int,
+        default=32,
+        metavar="N",
+        help="posterior draws behind the sd image (default 32)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the draw selection")
+
+
+def _check_out(path: str) -> Path:
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise BadInput(f"--out {path}: the image is a PNG; give a name ending in .png")
+    if not p.parent.is_dir():
+        raise BadInput(f"--out {path}: directory {p.parent} does not exist; create it first")
+    if p.is_dir():
+        raise BadInput(f"--out {path} is a directory; give a file name such as spheres.png")
+    return p
+
+
+def _model_of_run(run_path: str, n_draws: int, seed: int):
+    from bayesbrdf.inference.results import read_run, run_info
+    from bayesbrdf.predict import posterior_draws, posterior_mean, run_spec
+
+    run = read_run(run_path)
+    spec = run_spec(run)
+    names = spec.parameter_names
+    theta = posterior_mean(run, names)
+    draws = posterior_draws(run, names, n=n_draws, seed=seed)
+    return spec, theta, draws, str(run_info(run).get("source", ""))
+
+
+def _model_of_truth(table, source: str):
+    from bayesbrdf.synthetic import spec_from_truth
+
+    truth = table.provenance.get("truth")
+    if not isinstance(truth, dict):
+        raise BadInput(f"{source}: no known model for this source; give --run RUN.nc (a fit of it)")
+    spec = spec_from_truth(truth, where=source)
+    return spec, [truth["parameters"][n] for n in spec.parameter_names]
+
+
+def render_text(s: dict) -> str:
+    """A readable summary of a rendering."""
+    lights = ", ".join(f"({v['theta']:g}°, {v['phi']:g}°)" for v in s["lights"])
+    lines = [
+        f"{s['source']}: {s['size']}-pixel spheres, panels {' | '.join(s['panels'])}, "
+        f"lights {lights}",
+        f"model: {s['model']}" + (f" of {s['run']}" if s.get("run") else ""),
+        f"exposure {s['exposure']:.4g} (measured 99th percentile -> 1), sRGB gamma"
+        + (
+            f"; sd image gain x{s['sd_gain']:.3g} over {s['n_draws']} draws" if s["sd_gain"] else ""
+        ),
+        f"{s['lit_pixels']} lit pixels, {s['masked_pixels']} on masked bins (black)",
+    ]
+    med = s.get("median_relative_difference")
+    if med is not None:
+        lines.append(f"median |model - measured| / measured over lit pixels: {med:.2%}")
+    if s.get("run_source") and s["run_source"] != s["source"]:
+        lines.append(f"note: the run was fitted to {s['run_source']}, not {s['source']}")
+    lines.append(f"image ({s['shape'][0]} x {s['shape'][1]} pixels) written to {s['out']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Check everything, render, write the PNG atomically, print the summary."""
+    from bayesbrdf.atomic import atomic_path
+    from bayesbrdf.render import check_lights, render_spheres
+
+    out = _check_out(args.out)
+    lights = check_lights([parse_light(t) for t in args.light_angles])
+    if not 8 <= args.size <= 2048:
+        raise BadInput(f"--size {args.size}: must be from 8 to 2048 pixels")
+    if args.draws < 2:
+        raise BadInput(f"--draws {args.draws}: an sd needs at least 2 draws")
+
+    run_source = None
+    if args.run:
+        spec, theta, draws, run_source = _model_of_run(args.run, args.draws, args.seed)
+        label = "posterior mean"
+    table = open_source_from_args(args.source, args)
+    if not args.run:
+        spec, theta = _model_of_truth(table, args.source)
+        draws, label = None, "truth"
+    rendering = render_spheres(
+        table, spec, theta, draws=draws, lights=lights, size=args.size, model_label=label
+    )
+
+    import matplotlib.image
+
+    image = rendering.composite()
+    with atomic_path(out) as tmp:
+        matplotlib.image.imsave(tmp, image, format="png")
+    summary = {
+        "out": str(out),
+        "source": args.source,
+        "run": args.run,
+        "run_source": run_source,
+        **rendering.summary(),
+    }
+    emit(args, summary, render_text(summary))
+    return 0
