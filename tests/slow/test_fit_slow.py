@@ -1,0 +1,96 @@
+"""The full tier of the fitting issue (``make test-slow``): convergence, recovery, calibration.
+
+These run default (full-convergence) fits and take hours on a 2-core machine; their outputs are
+written to results/ (results/full_recovery.csv, results/calibration.csv,
+results/dominance_prior.csv).
+"""
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("preset", ["metal-diffraction", "plastic", "sharp"])
+def test_full_recovery(preset):
+    from bayesbrdf.fit import FitOptions, fit_table, run_summary
+    from bayesbrdf.io.sources import open_source
+    from bayesbrdf.model import ModelSpec
+
+    table = open_source(f"synthetic:{preset}")
+    truth = table.provenance["truth"]
+    out = fit_table(table, ModelSpec.from_dict(truth), FitOptions(seed=11))
+    s = run_summary(out.run)
+    rows, misses = [], 0
+    for name, value in truth["parameters"].items():
+        p = s["parameters"][name]
+        inside = p["hdi_low"] <= value <= p["hdi_high"]
+        misses += not inside
+        rows.append(
+            [
+                preset,
+                name,
+                value,
+                p["mean"],
+                p["sd"],
+                p["hdi_low"],
+                p["hdi_high"],
+                int(inside),
+                int(s["converged"]),
+                s["n_steps"],
+                round(s["wall_s"], 1),
+            ]
+        )
+        assert abs(p["mean"] - value) <= 3.5 * p["sd"], (preset, name, p, value)
+    _append(ROOT / "results" / "full_recovery.csv", rows, preset)
+    assert s["converged"]
+    assert misses <= 1
+
+
+def _append(path: Path, rows: list, preset: str) -> None:
+    header = [
+        "preset",
+        "parameter",
+        "truth",
+        "mean",
+        "sd",
+        "hdi_low",
+        "hdi_high",
+        "inside",
+        "converged",
+        "n_steps",
+        "wall_s",
+    ]
+    old = []
+    if path.exists():
+        with open(path, newline="") as f:
+            old = [r for r in csv.reader(f)][1:]
+    old = [r for r in old if r[0] != preset] + [[str(v) for v in r] for r in rows]
+    from bayesbrdf.atomic import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(old)
+
+
+def test_calibration_with_and_without_the_dominance_prior():
+    import calibration
+
+    calibration.main(["--n", "40", "--betas", "1,0"])
+    rows = calibration.read_rows(ROOT / "results" / "calibration.csv")
+    for beta in (1.0, 0.0):
+        sub = [r for r in rows if float(r["beta"]) == beta and int(r["dataset"]) < 40]
+        assert len({r["dataset"] for r in sub}) >= 40
+        pooled = np.mean([int(r["inside"]) for r in sub])
+        assert 0.90 <= pooled <= 0.98, (beta, pooled)
+        for name in {r["parameter"] for r in sub}:
+            cov = np.mean([int(r["inside"]) for r in sub if r["parameter"] == name])
+            assert cov >= 0.80, (beta, name, cov)
