@@ -20,7 +20,18 @@ from bayesbrdf.errors import BadInput, WorkFailed
 __all__ = ["COMMANDS", "main"]
 
 #: Sub-commands, in the order ``--help`` lists them; each is a module of this package.
-COMMANDS = ("demo", "info", "synth", "eval", "dettest", "fit", "summarize", "render", "bench")
+COMMANDS = (
+    "demo",
+    "info",
+    "synth",
+    "eval",
+    "dettest",
+    "fit",
+    "summarize",
+    "batch",
+    "render",
+    "bench",
+)
 
 
 class _Parser(argparse.ArgumentParser):

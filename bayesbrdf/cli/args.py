@@ -70,17 +70,26 @@ def parse_wavelengths(text: str) -> list[float]:
     return values
 
 
-def add_model_arguments(parser: argparse.ArgumentParser, *, default_model: str | None) -> None:
-    """Add ``--model`` and the model options of DESIGN §2.6 (Fresnel, masking, spectral, ...)."""
+def add_model_arguments(
+    parser: argparse.ArgumentParser, *, default_model: str | None, repeatable: bool = False
+) -> None:
+    """Add ``--model`` and the model options of DESIGN §2.6 (Fresnel, masking, spectral, ...).
+
+    With ``repeatable``, ``--model`` may be given several times and ``args.model`` is a list,
+    or None when absent (argparse would append to a default list; the command applies
+    ``default_model`` itself).
+    """
     from bayesbrdf.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
 
     g = parser.add_argument_group("model")
     g.add_argument(
         "--model",
         required=default_model is None,
-        default=default_model,
+        default=None if repeatable else default_model,
+        action="append" if repeatable else "store",
         metavar="M",
         help="effects joined by +, e.g. lambert+ggx+diffraction"
+        + (" (repeat for several models)" if repeatable else "")
         + (f" (default {default_model})" if default_model else ""),
     )
     g.add_argument("--fresnel", choices=FRESNELS, default="schlick", help="default schlick")
