@@ -3,14 +3,42 @@
 Every function imports matplotlib inside (``import bayesbrdf`` stays light) and draws on a
 :class:`matplotlib.figure.Figure` with the Agg canvas, without pyplot: nothing changes the
 user's backend or global state. Each returns the figure and, given ``path``, writes a PNG
-atomically.
+atomically. Arguments after the data are keyword-only.
+
+| function | shows |
+| --- | --- |
+| :func:`plot_dettest` | the derivative test's maps (the 2015 paper's figure 1) |
+| :func:`plot_dettest_prior` | how the per-cell prior behaves: Δ, σ_N, π |
+| :func:`plot_trace` | trace and rank plots of a run, coloured by ensemble |
+| :func:`plot_marginals` | marginal posteriors with 94 % HDIs and the truth when known |
+| :func:`plot_corner` | pair plot (``corner``) with the truth when known |
+| :func:`plot_ppc` | posterior predictive check over (θh, θd): y, model, standardised residual |
+| :func:`plot_render` | lit spheres (the 2015 paper's figure 2(b)): measured, model, sd |
+| :func:`plot_accuracy_fronts` | accuracy against wall time, one front per knob (DESIGN §9) |
+| :func:`plot_likelihood_bench` | the likelihood benchmark's cost per point |
+
+arviz-plots is not used: its matplotlib backend creates figures through pyplot. The numbers
+(HDIs, nested R-hat, ESS) come from arviz-stats and :mod:`bayesbrdf.inference.diagnostics`.
 """
+
+from collections.abc import Mapping
 
 import numpy as np
 
 from bayesbrdf.atomic import atomic_path
 
-__all__ = ["plot_dettest"]
+__all__ = [
+    "parameter_label",
+    "plot_accuracy_fronts",
+    "plot_corner",
+    "plot_dettest",
+    "plot_dettest_prior",
+    "plot_likelihood_bench",
+    "plot_marginals",
+    "plot_ppc",
+    "plot_render",
+    "plot_trace",
+]
 
 _MASKED_GREY = "0.75"
 _N_PANELS_DETTEST = 5
@@ -146,3 +174,664 @@ def _dettest_row(fig, row, res, name: str) -> None:
         ax.clabel(cs, fmt="Δ=%.1f", fontsize=7)
     ax.set_title("discriminability Δ", fontsize=10)
     fig.colorbar(m, ax=ax, label="Δ = sin θh sin θd / |t|")
+
+
+# ---- shared helpers for runs --------------------------------------------------------------------
+
+#: Units of the parameters (DESIGN §2.6), by base name; "1" = dimensionless.
+_UNITS = {
+    "kd": "1",
+    "alpha": "1",
+    "ks": "1",
+    "F0": "1",
+    "n": "1",
+    "k": "1",
+    "eta": "1",
+    "psd_A": "1/sr",
+    "psd_b": "µm",
+    "psd_c": "1",
+    "sigma0": "log units",
+    "nu": "1",
+    "lambda_R_over_G": "1",
+    "lambda_B_over_G": "1",
+    "sigma_rms": "µm",
+}
+
+
+def parameter_label(name: str) -> str:
+    """Axis label of a parameter with its unit, e.g. ``"psd_b (µm)"``.
+
+    Parameters
+    ----------
+    name : str
+        A parameter name of DESIGN §2.6 (``alpha``, ``psd_A_R``, ``sigma0``, ...).
+    """
+    base = name
+    for suffix in ("_R", "_G", "_B"):
+        if name.endswith(suffix) and name[: -len(suffix)] in _UNITS:
+            base = name[: -len(suffix)]
+    unit = _UNITS.get(base)
+    return f"{name} ({unit})" if unit else name
+
+
+def _scalar_names(run, var_names) -> list[str]:
+    post = run["posterior"]
+    scalar = [n for n, v in post.data_vars.items() if v.dims == ("chain", "draw")]
+    if var_names is None:
+        return scalar
+    missing = [n for n in var_names if n not in scalar]
+    if missing:
+        raise ValueError(f"no scalar posterior variable {missing[0]!r}; have {', '.join(scalar)}")
+    return list(var_names)
+
+
+def _run_truths(run, truths) -> dict[str, float]:
+    """``truths`` if given (a mapping; ``{}`` for none), else the run's own truth if any."""
+    if truths is not None:
+        return {str(k): float(v) for k, v in dict(truths).items()}
+    from bayesbrdf.predict import run_truth
+
+    return run_truth(run) or {}
+
+
+def _ensembles(run) -> np.ndarray:
+    post = run["posterior"]
+    if "ensemble" in post.coords:
+        return np.asarray(post.coords["ensemble"].values, dtype=int)
+    return np.zeros(post.sizes["chain"], dtype=int)
+
+
+def _ensemble_colours(n: int) -> list:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10"]
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _new_figure(width: float, height: float, *, dpi: int = 100, layout: str | None = "constrained"):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=dpi, layout=layout)
+
+
+def _finish(fig, path):
+    if path is not None:
+        _save(fig, path)
+    return fig
+
+
+# ---- the derivative test's prior ----------------------------------------------------------------
+
+
+def plot_dettest_prior(results, *, channel: str = "G", names=None, path=None):
+    """How the derivative test's per-cell prior behaves, one row per source.
+
+    Panels over (θd, θh) in degrees: the discriminability Δ, the noise σ_N of N (log scale),
+    the prior π = P(diffraction shapes the cell) of one channel; and the distribution of π over
+    the valid cells, split at the test's Δ_min: where Δ is small the two shapes coincide and
+    π stays near ½ whatever N is.
+
+    Parameters
+    ----------
+    results : DetTest or sequence of DetTest
+    channel : {"R", "G", "B"}
+        Channel of the σ_N and π maps.
+    names : sequence of str, optional
+        Row titles; default each result's ``name``.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib import colormaps, colors
+
+    if not isinstance(results, list | tuple):
+        results = [results]
+    if channel not in ("R", "G", "B"):
+        raise ValueError(f"channel must be R, G or B, got {channel!r}")
+    c = "RGB".index(channel)
+    if names is None:
+        names = [r.name or f"source {i + 1}" for i, r in enumerate(results)]
+    if len(names) != len(results):
+        raise ValueError(f"{len(names)} names for {len(results)} results")
+    fig = _new_figure(17.0, 3.5 * len(results) + 0.3)
+    axes = fig.subplots(len(results), 4, squeeze=False)
+    for row, res, name in zip(axes, results, names, strict=True):
+        h_edges, d_edges = _cell_edges_deg(res.theta_h, res.theta_d)
+        valid = res.valid[..., c]
+
+        def mesh(ax, values, mask, cmap, _h=h_edges, _d=d_edges, **kw):
+            data = np.ma.masked_array(values, mask=~mask)
+            cm = colormaps[cmap].with_extremes(bad=_MASKED_GREY)
+            m = ax.pcolormesh(_d, _h, data, cmap=cm, shading="flat", **kw)
+            _degree_axes(ax)
+            return m
+
+        m = mesh(row[0], res.delta, res.valid.any(axis=-1), "viridis", vmin=0.0, vmax=1.0)
+        fig.colorbar(m, ax=row[0], label="Δ = sin θh sin θd / |t|")
+        row[0].set_title(f"{name}: discriminability Δ", fontsize=10)
+
+        sig = np.where(valid, np.maximum(res.sigma_N[..., c], 1e-6), 1.0)
+        m = mesh(row[1], sig, valid, "magma", norm=colors.LogNorm(vmin=1e-4, vmax=1.0))
+        fig.colorbar(m, ax=row[1], label="σ_N (noise sd of N)")
+        row[1].set_title(f"noise of N, {channel}", fontsize=10)
+
+        m = mesh(row[2], res.prior[..., c], valid, "RdBu_r", vmin=0.0, vmax=1.0)
+        fig.colorbar(m, ax=row[2], label="π = P(diffraction shapes the cell)")
+        row[2].set_title(f"prior π, {channel}", fontsize=10)
+
+        ax = row[3]
+        bins = np.linspace(0.0, 1.0, 26)
+        low = valid & (res.delta < res.min_discriminability)
+        high = valid & ~low
+        for sel, label, col in (
+            (high, f"Δ ≥ {res.min_discriminability:g}", "C0"),
+            (low, f"Δ < {res.min_discriminability:g}", "C1"),
+        ):
+            counts, _ = np.histogram(res.prior[..., c][sel], bins=bins)
+            ax.stairs(
+                counts, bins, color=col, linewidth=1.5, label=f"{label} ({int(sel.sum())} cells)"
+            )
+        ax.set_yscale("symlog", linthresh=10)
+        ax.set_xlim(0.0, 1.0)
+        ax.set_xlabel("π (1)")
+        ax.set_ylabel("valid cells")
+        ax.legend(fontsize=8, loc="upper center")
+        ax.set_title(f"distribution of π, {channel}", fontsize=10)
+    return _finish(fig, path)
+
+
+# ---- convergence --------------------------------------------------------------------------------
+
+
+def plot_trace(run, *, var_names=None, path=None):
+    """Trace and rank plots of a run, coloured by ensemble.
+
+    One row per parameter: left, every walker's kept draws (after burn-in and thinning),
+    coloured by the ensemble it belongs to; right, the rank plot per ensemble: the histogram of
+    the ranks of the ensemble's draws among all draws, relative to the uniform count (flat at 1
+    when the ensembles sample the same distribution). Row titles give nested R-hat (over the
+    ensembles) and bulk ESS.
+
+    Parameters
+    ----------
+    run : xarray.DataTree
+        A run (:func:`bayesbrdf.inference.results.read_run`).
+    var_names : sequence of str, optional
+        Parameters to show (default: every scalar posterior variable).
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from scipy.stats import rankdata
+
+    from bayesbrdf.inference import diagnostics
+
+    names = _scalar_names(run, var_names)
+    ens = _ensembles(run)
+    labels = np.unique(ens)
+    colours = _ensemble_colours(len(labels))
+    post = run["posterior"]
+    fig = _new_figure(12.0, 1.9 * len(names) + 0.6)
+    axes = fig.subplots(len(names), 2, squeeze=False, width_ratios=(2.2, 1.0))
+    for (ax_t, ax_r), name in zip(axes, names, strict=True):
+        draws = np.asarray(post[name].values, dtype=float)  # (chain, draw)
+        n_chain, n_draw = draws.shape
+        steps = np.arange(n_draw)
+        for j, e in enumerate(labels):
+            rows = draws[ens == e]
+            ax_t.plot(steps, rows.T, color=colours[j], linewidth=0.5, alpha=0.35)
+        ax_t.set_xlim(0, max(n_draw - 1, 1))
+        ax_t.set_xlabel("kept draw (after burn-in, thinned)")
+        ax_t.set_ylabel(parameter_label(name), fontsize=9)
+        ax_t.ticklabel_format(axis="y", useOffset=False)
+        ranks = rankdata(draws.reshape(-1)).reshape(draws.shape)
+        n_bins = int(np.clip(n_chain * n_draw // (20 * len(labels)), 5, 30))
+        edges = np.linspace(0.5, draws.size + 0.5, n_bins + 1)
+        for j, e in enumerate(labels):
+            r = ranks[ens == e].reshape(-1)
+            counts, _ = np.histogram(r, bins=edges)
+            expected = r.size / n_bins
+            ax_r.stairs(counts / expected, edges, color=colours[j], linewidth=1.3)
+        ax_r.axhline(1.0, color="k", linestyle="--", linewidth=0.8)
+        ax_r.set_xlim(edges[0], edges[-1])
+        ax_r.set_ylim(bottom=0.0)
+        ax_r.set_xlabel("rank among all draws")
+        ax_r.set_ylabel("count / uniform")
+        nested = diagnostics.nested_rhat(draws, ens) if len(labels) > 1 else float("nan")
+        ess = float(diagnostics.ess_bulk(draws))
+        ax_t.set_title(f"{name}: nested R̂ {nested:.3f}, bulk ESS {ess:.0f}", fontsize=10)
+        ax_r.set_title(f"{name}: ranks per ensemble", fontsize=10)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=colours[j], linewidth=2.0) for j in range(len(labels))]
+    fig.legend(
+        handles,
+        [f"ensemble {e}" for e in labels],
+        loc="outside upper center",
+        ncols=min(len(labels), 8),
+        fontsize=9,
+        title="walkers coloured by ensemble",
+        title_fontsize=9,
+    )
+    return _finish(fig, path)
+
+
+# ---- posterior ----------------------------------------------------------------------------------
+
+
+def plot_marginals(run, *, var_names=None, truths=None, ncols: int = 4, path=None):
+    """Marginal posteriors, one panel per parameter, with the 94 % HDI and the truth.
+
+    Each panel is a histogram of the pooled draws (density), the 94 % highest-density
+    interval shaded, the posterior mean dashed and, when known, the true value in red.
+
+    Parameters
+    ----------
+    run : xarray.DataTree
+    var_names : sequence of str, optional
+        Parameters to show (default: every scalar posterior variable).
+    truths : mapping of str to float, optional
+        True values by name; default the run's own truth (a synthetic source), ``{}`` for none.
+    ncols : int
+        Panels per row.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import arviz_stats
+    from matplotlib.ticker import MaxNLocator
+
+    names = _scalar_names(run, var_names)
+    truth = _run_truths(run, truths)
+    post = run["posterior"]
+    ncols = max(1, min(ncols, len(names)))
+    nrows = -(-len(names) // ncols)
+    fig = _new_figure(3.4 * ncols, 2.6 * nrows + 0.3)
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False).reshape(-1))
+    for ax, name in zip(axes, names, strict=False):
+        x = np.asarray(post[name].values, dtype=float).reshape(-1)
+        lo, hi = (float(v) for v in arviz_stats.hdi(x, prob=0.94))
+        ax.hist(x, bins=30, density=True, color="0.55", edgecolor="0.35", linewidth=0.3)
+        ax.axvspan(lo, hi, color="C0", alpha=0.18, label="94 % HDI")
+        ax.axvline(x.mean(), color="C0", linestyle="--", linewidth=1.0, label="mean")
+        title = f"{name}: {x.mean():.4g} ± {x.std():.2g}"
+        if name in truth:
+            ax.axvline(truth[name], color="C3", linewidth=1.6, label="truth")
+            sd = x.std()
+            if sd > 0:
+                title += f"\ntruth {truth[name]:.4g} ({(x.mean() - truth[name]) / sd:+.1f} sd)"
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel(parameter_label(name))
+        ax.set_ylabel("posterior density")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useOffset=False)
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+    for ax in axes[len(names) :]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=7)
+    return _finish(fig, path)
+
+
+def plot_corner(run, *, var_names=None, truths=None, path=None):
+    """Pair plot of the posterior through ``corner``, with the truth when known.
+
+    Parameters
+    ----------
+    run : xarray.DataTree
+    var_names : sequence of str, optional
+        Parameters to show (default: the physical ones, without ``sigma0``).
+    truths : mapping of str to float, optional
+        True values by name; default the run's own truth, ``{}`` for none.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        K × K axes (the upper triangle hidden), axis labels with units.
+    """
+    import corner
+
+    if var_names is None:
+        var_names = [n for n in _scalar_names(run, None) if n != "sigma0"]
+    names = _scalar_names(run, var_names)
+    truth = _run_truths(run, truths)
+    post = run["posterior"]
+    x = np.stack([np.asarray(post[n].values, dtype=float).reshape(-1) for n in names], axis=1)
+    k = len(names)
+    fig = _new_figure(1.7 * k + 1.0, 1.7 * k + 1.0, dpi=80, layout=None)  # corner lays it out
+    truths_list = [truth.get(n) for n in names] if truth else None
+    corner.corner(
+        x,
+        fig=fig,
+        labels=[parameter_label(n) for n in names],
+        truths=truths_list,
+        truth_color="C3",
+        show_titles=True,
+        title_fmt=".3g",
+        title_kwargs={"fontsize": 8},
+        label_kwargs={"fontsize": 9},
+        quantiles=(0.03, 0.5, 0.97),
+        plot_datapoints=True,
+        max_n_ticks=3,
+        labelpad=0.12,
+    )
+    from matplotlib.ticker import ScalarFormatter
+
+    for ax in fig.axes:  # plain tick values instead of corner's offset notation
+        for axis in (ax.xaxis, ax.yaxis):
+            if isinstance(axis.get_major_formatter(), ScalarFormatter):
+                axis.get_major_formatter().set_useOffset(False)
+    src = ""
+    if "source" in run.attrs:
+        src = f" — {run.attrs['source']}"
+    fig.suptitle(
+        f"posterior{src}"
+        + ("  (red: truth)" if truths_list else "")
+        + "; dashed: 3 %, 50 %, 97 % quantiles",
+        fontsize=11,
+    )
+    return _finish(fig, path)
+
+
+def plot_ppc(pred, *, path=None):
+    """Posterior predictive check over (θh, θd): observed y, posterior-mean model, residual.
+
+    One row per channel: the observed ``log10(ρ̄ + ε)``, the posterior mean of the model's
+    ``log10(ρ̄ + ε)`` on the same colour scale, and the standardised residual
+    ``z = (y − m) / s`` (natural-log units, ``s² = σ0² + s_noise²``) on a diverging ramp
+    from −4 to 4. Cells without an observation are grey.
+
+    Parameters
+    ----------
+    pred : bayesbrdf.predict.Predictive
+        From :func:`bayesbrdf.predict.reduced_predictive`.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        3 × 3 map panels (plus colour bars).
+    """
+    from matplotlib import colormaps
+
+    h_edges, d_edges = _cell_edges_deg(pred.theta_h, pred.theta_d)
+    fig = _new_figure(15.0, 11.0)
+    axes = fig.subplots(3, 3, squeeze=False)
+    ln10 = np.log(10.0)
+    for c, ch in enumerate("RGB"):
+        obs = pred.observed[..., c]
+        row = axes[c]
+
+        def mesh(ax, values, cmap, _obs=obs, **kw):
+            data = np.ma.masked_array(np.where(_obs, values, 0.0), mask=~_obs)
+            cm = colormaps[cmap].with_extremes(bad=_MASKED_GREY)
+            m = ax.pcolormesh(d_edges, h_edges, data, cmap=cm, shading="flat", **kw)
+            _degree_axes(ax)
+            return m
+
+        if obs.any():
+            y10, m10 = pred.y[..., c][obs] / ln10, pred.m[..., c][obs] / ln10
+            lo = float(min(y10.min(), m10.min()))
+            hi = float(max(y10.max(), m10.max()))
+            z = pred.z[..., c][obs]
+            z_rms, z_out = float(np.sqrt(np.mean(z**2))), float(np.mean(np.abs(z) > 3.0))
+        else:
+            lo, hi, z_rms, z_out = 0.0, 1.0, float("nan"), float("nan")
+        for j, (values, what) in enumerate(
+            ((pred.y[..., c], "observed y"), (pred.m[..., c], "posterior-mean model m"))
+        ):
+            m = mesh(row[j], values / ln10, "magma", vmin=lo, vmax=hi)
+            fig.colorbar(m, ax=row[j], label="log10(ρ̄ + ε)  (ρ̄ in 1/sr)")
+            row[j].set_title(f"{ch}: {what}", fontsize=10)
+        m = mesh(row[2], pred.z[..., c], "RdBu_r", vmin=-4.0, vmax=4.0)
+        fig.colorbar(m, ax=row[2], label="(y − m) / s", extend="both")
+        row[2].set_title(
+            f"{ch}: standardised residual (rms {z_rms:.2f}, |z| > 3: {z_out:.1%})", fontsize=10
+        )
+    fig.suptitle(
+        f"posterior predictive check{': ' + pred.name if pred.name else ''} "
+        f"({pred.n_draws} posterior draws)",
+        fontsize=12,
+    )
+    return _finish(fig, path)
+
+
+# ---- rendering ----------------------------------------------------------------------------------
+
+
+def plot_render(rendering, *, path=None):
+    """Lit spheres with titles: one row per light, measured | model | posterior sd.
+
+    Parameters
+    ----------
+    rendering : bayesbrdf.render.Rendering
+        From :func:`bayesbrdf.render.render_spheres`.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One image panel per (light, column).
+    """
+    images = rendering.images()
+    panels = rendering.panels
+    n_rows, n_cols = len(rendering.lights), len(panels)
+    fig = _new_figure(3.3 * n_cols, 3.4 * n_rows + 0.4)
+    fig.set_facecolor("white")
+    axes = fig.subplots(n_rows, n_cols, squeeze=False)
+    n = rendering.size
+    gain = rendering.sd_exposure / rendering.exposure
+    titles = {
+        "measured": f"measured ({rendering.source})" if rendering.source else "measured",
+        "model": f"model: {rendering.model_label}",
+        "sd": f"posterior sd ({rendering.n_draws} draws, exposure ×{gain:.3g})",
+    }
+    for i, (theta, phi) in enumerate(rendering.lights):
+        for j, p in enumerate(panels):
+            ax = axes[i, j]
+            ax.imshow(images[p][i], interpolation="nearest", extent=(-1, 1, -1, 1))
+            ax.set_xticks([-1, 0, 1])
+            ax.set_yticks([-1, 0, 1])
+            ax.tick_params(labelsize=7)
+            ax.set_xlabel("x (sphere radii)", fontsize=8)
+            ax.set_title(titles[p], fontsize=9)
+            if j == 0:
+                ax.set_ylabel(f"light θ = {theta:g}°, φ = {phi:g}°\ny (sphere radii)", fontsize=9)
+    fig.suptitle(
+        f"spheres under a directional light, {n} px; same exposure and sRGB gamma for "
+        "measured and model",
+        fontsize=10,
+    )
+    return _finish(fig, path)
+
+
+# ---- accuracy against time ----------------------------------------------------------------------
+
+_FRONT_METRICS = (
+    ("pred_error", "prediction error (vs exact model)", "log"),
+    ("post_error", "posterior error (max |mean − truth| / sd)", "log"),
+    ("covered", "share of parameters in the 94 % HDI", "linear"),
+)
+
+
+def _as_float(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _pareto(t: np.ndarray, e: np.ndarray, *, larger_is_better: bool) -> np.ndarray:
+    """Points not dominated by a faster and at least as accurate one."""
+    score = -e if larger_is_better else e
+    keep = np.ones(t.size, dtype=bool)
+    for i in range(t.size):
+        better = (t <= t[i]) & (score <= score[i]) & ((t < t[i]) | (score < score[i]))
+        keep[i] = not better.any()
+    return keep
+
+
+def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, path=None):
+    """Accuracy against wall time for each knob of DESIGN §9, one front per knob.
+
+    Three panels share a logarithmic time axis: the prediction error, the posterior error
+    (max over physical parameters of |mean − truth| / sd) and the HDI coverage. Each knob's
+    settings are joined in order of time and labelled with their value; filled markers are
+    the knob's Pareto front (no faster setting is at least as accurate), hollow ones are
+    dominated; a knob's default value, if given, is ringed.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        Rows with ``knob``, ``value``, ``wall_s``, ``pred_error``, ``post_error``,
+        ``covered`` (strings as read by :class:`csv.DictReader` are converted; missing or
+        non-numeric values are skipped in that panel).
+    defaults : mapping of str to str, optional
+        The default value of each knob, to mark.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Three panels.
+
+    Raises
+    ------
+    ValueError
+        For no rows, or rows without ``knob``, ``value`` or ``wall_s``.
+    """
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    rows = [dict(r) for r in rows]
+    if not rows:
+        raise ValueError("no rows to plot")
+    for key in ("knob", "value", "wall_s"):
+        if any(key not in r for r in rows):
+            raise ValueError(f"every row needs {key!r}")
+    defaults = dict(defaults or {})
+    knobs = list(dict.fromkeys(str(r["knob"]) for r in rows))
+    fig = _new_figure(18.0, 5.2)
+    axes = fig.subplots(1, len(_FRONT_METRICS), squeeze=False)[0]
+    for k_i, knob in enumerate(knobs):
+        colour = f"C{k_i % 10}"
+        sel = [r for r in rows if str(r["knob"]) == knob]
+        t_all = np.array([_as_float(r["wall_s"]) for r in sel])
+        values = [str(r["value"]) for r in sel]
+        for ax, (key, _, _) in zip(axes, _FRONT_METRICS, strict=True):
+            e_all = np.array([_as_float(r.get(key)) for r in sel])
+            ok = np.isfinite(t_all) & (t_all > 0) & np.isfinite(e_all)
+            if key != "covered":
+                ok &= e_all > 0
+            if not ok.any():
+                continue
+            t, e = t_all[ok], e_all[ok]
+            vals = [v for v, o in zip(values, ok, strict=True) if o]
+            order = np.argsort(t, kind="stable")
+            t, e, vals = t[order], e[order], [vals[i] for i in order]
+            front = _pareto(t, e, larger_is_better=key == "covered")
+            ax.plot(t, e, color=colour, linewidth=1.0, alpha=0.7, label=knob)
+            ax.scatter(t[front], e[front], color=colour, s=28, zorder=3)
+            ax.scatter(t[~front], e[~front], facecolors="none", edgecolors=colour, s=28, zorder=3)
+            for ti, ei, v in zip(t, e, vals, strict=True):
+                ax.annotate(
+                    v, (ti, ei), textcoords="offset points", xytext=(3, 3), fontsize=7, color=colour
+                )
+                if defaults.get(knob) == v:
+                    ax.scatter(
+                        [ti],
+                        [ei],
+                        s=140,
+                        facecolors="none",
+                        edgecolors="k",
+                        linewidths=1.2,
+                        zorder=4,
+                    )
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
+    for ax, (key, label, scale) in zip(axes, _FRONT_METRICS, strict=True):
+        ax.set_xscale("log")
+        ax.set_yscale(scale)
+        ax.xaxis.set_major_formatter(plain)
+        if scale == "log":
+            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+            ax.yaxis.set_major_formatter(plain)
+            ax.yaxis.set_minor_formatter(NullFormatter())
+        if key == "covered":
+            ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("wall time (s, log scale)")
+        ax.set_ylabel(label)
+        ax.set_title(f"{key} against time, one front per knob", fontsize=10)
+        ax.grid(True, which="both", alpha=0.25)
+    axes[0].legend(fontsize=8, title="knob", title_fontsize=8)
+    if defaults:
+        axes[0].text(0.02, 0.02, "ringed: default", transform=axes[0].transAxes, fontsize=8)
+    return _finish(fig, path)
+
+
+def plot_likelihood_bench(result, *, path=None):
+    """The likelihood benchmark's cost per point (``bayesbrdf bench likelihood``).
+
+    Parameters
+    ----------
+    result : mapping
+        The benchmark's JSON (``ns_per_point``, ``ns_per_point_default``, optionally
+        ``ns_per_point_numpy`` and ``cpu_ns_per_point``, ``workload``, ``machine``).
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel of horizontal bars.
+    """
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    wl = result.get("workload", {})
+    k = wl.get("K", "?")
+    bars = [
+        ("default: α-tabulated exact φd mean", result["ns_per_point_default"]),
+        (f"quadrature, K = {k}", result["ns_per_point"]),
+    ]
+    if "cpu_ns_per_point" in result:
+        bars.append((f"quadrature K = {k}, CPU time of all threads", result["cpu_ns_per_point"]))
+    if "ns_per_point_numpy" in result:
+        bars.append((f"plain numpy, K = {k}", result["ns_per_point_numpy"]))
+    fig = _new_figure(9.0, 0.6 * len(bars) + 1.8)
+    ax = fig.subplots()
+    labels, values = zip(*bars, strict=True)
+    y = np.arange(len(bars))[::-1]
+    ax.barh(y, values, color=[f"C{i}" for i in range(len(bars))])
+    for yi, v in zip(y, values, strict=True):
+        ax.annotate(
+            f"{v:.2f} ns",
+            (v, yi),
+            xytext=(4, 0),
+            textcoords="offset points",
+            va="center",
+            fontsize=8,
+        )
+    ax.set_yticks(y, labels)
+    ax.set_xscale("log")
+    ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlim(min(values) / 3.0, max(values) * 2.0)
+    ax.set_xlabel("ns per point (one model + Gaussian log-likelihood call / walkers × cells × 3)")
+    m = result.get("machine", {})
+    ax.set_title(
+        f"likelihood cost: {wl.get('model', '')}, {wl.get('walkers', '?')} walkers, "
+        f"{m.get('threads', '?')} threads, load {m.get('load_average', float('nan')):.1f}",
+        fontsize=10,
+    )
+    return _finish(fig, path)
