@@ -5,6 +5,7 @@ run into the summary the ``fit`` and ``summarize`` commands print (DESIGN §8).
 """
 
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -66,7 +67,7 @@ class FitOptions:
     walkers: int | None = None
     ensembles: int = 4
     max_steps: int = 6000
-    chunk: int = 200
+    chunk: int = 100
     seed: int = 0
     likelihood: str = "normal"
     nu: float = 4.0
@@ -122,8 +123,18 @@ def _priors(names: tuple[str, ...], spec: ModelSpec, path: str | None) -> PriorS
     return default_priors(names, rayleigh_rice=rr)
 
 
-def fit_table(table: BRDFTable, spec: ModelSpec, options: FitOptions = FitOptions()) -> FitOutput:
+def fit_table(
+    table: BRDFTable,
+    spec: ModelSpec,
+    options: FitOptions = FitOptions(),
+    *,
+    starts: Sequence[Mapping[str, float]] = (),
+) -> FitOutput:
     """Fit ``spec`` to a BRDF table; return the posterior run and what it was built from.
+
+    ``starts`` are extra MAP candidates in natural units (every sampled name, ``sigma0``
+    included), screened with the prior draws; e.g. the MAP of a nested model mapped into
+    this one's parameters. Values on or beyond a prior's bounds are moved just inside.
 
     Raises
     ------
@@ -176,6 +187,8 @@ def fit_table(table: BRDFTable, spec: ModelSpec, options: FitOptions = FitOption
     rng = np.random.default_rng(np.random.SeedSequence([options.seed, 1]))
     bounds = priors.sampler_bounds()
     candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
+    if starts:
+        candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
     t_map = time.perf_counter()
     best = find_map(post_map, candidates, bounds=bounds, n_starts=options.n_map_starts)
     map_s = time.perf_counter() - t_map
@@ -244,6 +257,26 @@ def fit_table(table: BRDFTable, spec: ModelSpec, options: FitOptions = FitOption
         attrs=attrs,
     )
     return FitOutput(run=run, spec=spec, dettest=det, reduced=reduced, map_s=map_s, wall_s=wall)
+
+
+def _start_candidates(
+    starts: Sequence[Mapping[str, float]], names: tuple[str, ...], priors: PriorSet
+) -> np.ndarray:
+    """Given start points (natural units) inside the prior support, in sampler coordinates."""
+    rows = np.empty((len(starts), len(names)))
+    for r, start in enumerate(starts):
+        missing = [n for n in names if n not in start]
+        if missing:
+            raise ValueError(f"start point lacks parameter {missing[0]!r}")
+        for i, n in enumerate(names):
+            lo, hi = priors[n].support
+            v = min(max(float(start[n]), lo), hi)
+            if v == lo:
+                v = lo + 1e-9 * max(abs(lo), 1.0)
+            if v == hi:
+                v = hi - 1e-9 * max(abs(hi), 1.0)
+            rows[r, i] = v
+    return priors.to_unconstrained(rows)
 
 
 def replace_dominance(post: LogPosterior, dominance: DominanceTerm | None) -> LogPosterior:

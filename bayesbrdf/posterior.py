@@ -161,10 +161,10 @@ class DominanceTerm:
 
     def __call__(self, rho: np.ndarray) -> np.ndarray:
         """The term per walker, ``(W,)`` (a fused compiled kernel; equals the numpy form)."""
-        log_rho = np.log(rho.reshape(rho.shape[0], -1) + self.eps)
+        log_rho_t = np.ascontiguousarray(np.log(rho.reshape(rho.shape[0], -1) + self.eps).T)
         dh, dd = self._d_h, self._d_d
         return _dominance_kernel()(
-            log_rho,
+            log_rho_t,
             dh.indptr, dh.indices, dh.data,
             dd.indptr, dd.indices, dd.data,
             self._t_h, self._t_d, self._t_norm,
@@ -179,33 +179,46 @@ class DominanceTerm:
 
 @functools.cache
 def _dominance_kernel():
-    """Compile (once per process; cached on disk by numba) the fused dominance-term kernel."""
+    """Compile (once per process; cached on disk by numba) the fused dominance-term kernel.
+
+    Loops run over (cell, channel) pairs outside and walkers inside, so every stencil read
+    is a contiguous row of walkers; pairs are split into blocks that run in parallel, each
+    accumulating its own partial sums. ``fastmath`` reassociates the sums (differences from
+    the numpy form are ~1e-15 relative).
+    """
     import numba
 
-    @numba.njit(parallel=True, cache=True, fastmath=False)
-    def kernel(log_rho, hp, hi, hv, dp, di, dv, t_h, t_d, t_norm, prior, n_s, inv2s2, pi_min):
-        n_w, n = log_rho.shape[0], prior.shape[0]
-        out = np.zeros(n_w)
-        for w in numba.prange(n_w):
-            row = log_rho[w]
-            acc = 0.0
-            for i in range(n):
-                g_h = 0.0
+    @numba.njit(parallel=True, cache=True, fastmath=True)
+    def kernel(log_rho_t, hp, hi, hv, dp, di, dv, t_h, t_d, t_norm, prior, n_s, inv2s2, pi_min):
+        n_w, n = log_rho_t.shape[1], prior.shape[0]
+        n_blocks = 8
+        partial = np.zeros((n_blocks, n_w))
+        for blk in numba.prange(n_blocks):
+            g_h = np.empty(n_w)
+            g_d = np.empty(n_w)
+            acc = partial[blk]
+            for i in range(blk * n // n_blocks, (blk + 1) * n // n_blocks):
+                g_h[:] = 0.0
+                g_d[:] = 0.0
                 for j in range(hp[i], hp[i + 1]):
-                    g_h += hv[j] * row[hi[j]]
-                g_d = 0.0
+                    v, row = hv[j], log_rho_t[hi[j]]
+                    for w in range(n_w):
+                        g_h[w] += v * row[w]
                 for j in range(dp[i], dp[i + 1]):
-                    g_d += dv[j] * row[di[j]]
-                den = np.sqrt(g_h * g_h + g_d * g_d) * t_norm[i]
-                big_n = 0.0
-                if den > 0.0:
-                    big_n = min(1.0, max(-1.0, (g_h * t_h[i] + g_d * t_d[i]) / den))
-                logit = n_s[i] * (n_s[i] - 2.0 * big_n) * inv2s2[i]
-                q = min(1.0 - pi_min, max(pi_min, 1.0 / (1.0 + np.exp(-logit))))
+                    v, row = dv[j], log_rho_t[di[j]]
+                    for w in range(n_w):
+                        g_d[w] += v * row[w]
                 p = prior[i]
-                acc += np.log(p * q + (1.0 - p) * (1.0 - q))
-            out[w] = acc
-        return out
+                a = n_s[i] * n_s[i] * inv2s2[i]
+                b = 2.0 * n_s[i] * inv2s2[i]
+                for w in range(n_w):
+                    den = np.sqrt(g_h[w] * g_h[w] + g_d[w] * g_d[w]) * t_norm[i]
+                    big_n = 0.0
+                    if den > 0.0:
+                        big_n = min(1.0, max(-1.0, (g_h[w] * t_h[i] + g_d[w] * t_d[i]) / den))
+                    q = min(1.0 - pi_min, max(pi_min, 1.0 / (1.0 + np.exp(b * big_n - a))))
+                    acc[w] += np.log(p * q + (1.0 - p) * (1.0 - q))
+        return partial.sum(axis=0)
 
     return kernel
 
