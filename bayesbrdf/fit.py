@@ -17,9 +17,9 @@ from bayesbrdf.errors import BadInput
 from bayesbrdf.inference.priors import PriorSet, default_priors, load_priors
 from bayesbrdf.io.table import CHANNELS, BRDFTable
 from bayesbrdf.model import ModelSpec
-from bayesbrdf.plan import ReducedScene, compile_plan
+from bayesbrdf.plan import RawScene, ReducedScene, compile_plan
 from bayesbrdf.posterior import DominanceTerm, FitData, LogPosterior
-from bayesbrdf.reduce import Reduced, reduce_table
+from bayesbrdf.reduce import Reduced, reduce_table, subsample_raw
 
 __all__ = ["QUICK", "FitOptions", "FitOutput", "fit_table", "micro_geometry", "run_summary"]
 
@@ -62,6 +62,15 @@ class FitOptions:
         Show a progress bar.
     min_ess, max_nested_rhat : float
         The convergence rule.
+    scene : str
+        What the likelihood sees: ``reduced`` (the φd-reduced grid, DESIGN §6; the default)
+        or ``raw``: a random subsample of ``raw_fraction`` of the raw bins (seeded by
+        ``seed``, the reduction's θd cut applied), each bin at its own angles, with
+        ``y = log(ρ + ε)`` and a σ0-only noise model (raw bins have no replicate variance).
+        ``raw`` has no dominance prior (it needs the reduced grid): ``det_prior_weight`` is
+        ignored. For the accuracy benchmark's data knob (DESIGN §9).
+    raw_fraction : float
+        Share of the raw bins for ``scene="raw"``, in (0, 1].
     """
 
     walkers: int | None = None
@@ -82,6 +91,8 @@ class FitOptions:
     progress: bool = False
     min_ess: float = 400.0
     max_nested_rhat: float = 1.01
+    scene: str = "reduced"
+    raw_fraction: float = 0.01
 
 
 #: ``--quick``: a short but real run (converged is reported honestly).
@@ -147,11 +158,17 @@ def fit_table(
     _check_channels(reduced, name)
     det = run_dettest(reduced)
     spec = spec.resolve_auto(auto_includes_diffraction(det))
-    scene = ReducedScene(reduced, phi_mode=options.phi_mode, K=options.phi_samples)
+    if options.scene == "raw":
+        scene, data, (ih, id_) = _raw_scene(table, reduced, options)
+    elif options.scene == "reduced":
+        scene = ReducedScene(reduced, phi_mode=options.phi_mode, K=options.phi_samples)
+        data = FitData.from_scene(reduced, scene)
+        ih, id_ = scene.cells[:, 0], scene.cells[:, 1]
+    else:
+        raise BadInput(f"unknown scene {options.scene!r}; use 'reduced' or 'raw'")
     plan = compile_plan(spec, scene, eps=reduced.eps)
     names = (*plan.parameter_names, "sigma0")
     priors = _priors(names, spec, options.priors)
-    data = FitData.from_scene(reduced, scene)
     if data.n_obs < 10 * len(names):
         raise BadInput(
             f"{name}: only {data.n_obs} valid observations for {len(names)} parameters of "
@@ -163,9 +180,8 @@ def fit_table(
             f"({spec.diffraction}) cannot be constrained; drop it from the model"
         )
     dominance = None
-    if options.det_prior_weight > 0 and spec.diffraction is not None:
+    if options.det_prior_weight > 0 and spec.diffraction is not None and options.scene != "raw":
         dominance = DominanceTerm(det, scene, eps=reduced.eps)
-    ih, id_ = scene.cells[:, 0], scene.cells[:, 1]
     post = LogPosterior(
         plan,
         priors,
@@ -257,6 +273,22 @@ def fit_table(
         attrs=attrs,
     )
     return FitOutput(run=run, spec=spec, dettest=det, reduced=reduced, map_s=map_s, wall_s=wall)
+
+
+def _raw_scene(table: BRDFTable, reduced: Reduced, options: FitOptions):
+    """The ``scene="raw"`` data: a raw-bin subsample, σ0-only noise (see :class:`FitOptions`).
+
+    Returns the scene, its :class:`FitData` (``s2_noise`` = 0) and each bin's cell indices.
+    """
+    if not 0.0 < options.raw_fraction <= 1.0:
+        raise BadInput(f"raw_fraction must be in (0, 1], got {options.raw_fraction!r}")
+    sample = subsample_raw(table, options.raw_fraction, seed=options.seed)
+    scene = RawScene(sample)
+    cut = np.radians(reduced.settings["theta_d_cut_deg"])
+    mask = scene.channel_mask & (scene.theta_d < cut)[:, None]
+    y = np.where(mask, np.log(np.where(mask, scene.values, 0.0) + reduced.eps), 0.0)
+    data = FitData(y=y, s2_noise=np.zeros_like(y), mask=mask)
+    return scene, data, (sample.index[:, 0], sample.index[:, 1])
 
 
 def _start_candidates(
