@@ -153,7 +153,8 @@ def lookup_measured(table: BRDFTable, wi: np.ndarray, wo: np.ndarray) -> tuple[n
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """The sRGB transfer curve (IEC 61966-2-1) of linear values in [0, 1]."""
     x = np.clip(linear, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    return np.where(x >= 1.0, 1.0, y)  # 1.055 - 0.055 rounds to 1 - 1e-16
 
 
 def tonemap(radiance: np.ndarray, exposure: float) -> np.ndarray:
