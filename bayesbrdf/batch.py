@@ -63,6 +63,7 @@ __all__ = [
     "BATCH_FORMAT",
     "ERROR_COLUMNS",
     "SUMMARY_COLUMNS",
+    "WAVELENGTH_COLUMNS",
     "BatchResult",
     "SourceOptions",
     "Task",
@@ -75,6 +76,7 @@ __all__ = [
     "safe_name",
     "source_key",
     "task_seed",
+    "wavelength_columns",
 ]
 
 #: Version of the batch layout (part of every fingerprint).
@@ -93,6 +95,16 @@ SUMMARY_COLUMNS = (
     "nested_r_hat",
     "converged",
     "truth",
+)
+#: Columns added to ``summary.csv`` with ``--wavelength`` (the source's verdict, DESIGN §7).
+WAVELENGTH_COLUMNS = (
+    "wavelength_verdict",
+    "wavelength_elpd_H_lambda",
+    "wavelength_elpd_H_0",
+    "wavelength_elpd_H_free",
+    "wavelength_bR_over_bG",
+    "wavelength_bB_over_bG",
+    "wavelength_n_diffraction_cells",
 )
 #: Columns of ``errors.csv``.
 ERROR_COLUMNS = ("source", "model", "error")
@@ -317,7 +329,8 @@ class Task:
         SHA-256 of everything the result depends on (source, model, options, priors file
         contents, source options, :data:`BATCH_FORMAT`).
     kind : str
-        ``"fit"``.
+        ``"fit"`` (a posterior run, ``NAME.nc``) or ``"wavelength"`` (the verdict of DESIGN §7
+        for the source, three fits of ``spec``'s base model compared by LOO, ``NAME.json``).
     """
 
     source: str
@@ -334,6 +347,11 @@ class Task:
         """The task's seed."""
         return int(self.options.seed)
 
+    @property
+    def filename(self) -> str:
+        """The result's file name in the batch folder."""
+        return f"{self.name}{'.nc' if self.kind == 'fit' else '.json'}"
+
 
 def _file_sha256(path: str | None) -> str | None:
     if path is None:
@@ -344,11 +362,21 @@ def _file_sha256(path: str | None) -> str | None:
         raise BadInput(f"priors file {path}: {e.strerror or type(e).__name__}") from None
 
 
+def _fit_dict(options: "FitOptions") -> dict:
+    fit = asdict(options)
+    for k in ("progress", "backend", "resume", "priors"):
+        fit.pop(k)
+    return fit
+
+
 def make_tasks(
     sources: Sequence[str],
     specs: Sequence["ModelSpec"],
     options: "FitOptions",
     source_options: SourceOptions = SourceOptions(),
+    *,
+    wavelength_base: "ModelSpec | None" = None,
+    wavelength_options: "FitOptions | None" = None,
 ) -> list[Task]:
     """Tasks for every source × model, in that order, each with its seed (:func:`task_seed`).
 
@@ -361,6 +389,11 @@ def make_tasks(
     options : FitOptions
         Common fit options; ``options.seed`` is the batch seed.
     source_options : SourceOptions
+    wavelength_base : ModelSpec, optional
+        Also a wavelength-consistency task per source (after its fits), on this base model
+        (:func:`bayesbrdf.wavelength.hypothesis_specs`).
+    wavelength_options : FitOptions, optional
+        Its sampling options (default ``options``); the seed is the batch seed.
 
     Raises
     ------
@@ -369,37 +402,39 @@ def make_tasks(
     """
     priors_sha = _file_sha256(options.priors)
     unique_specs = list(dict.fromkeys(specs))
-    tasks, names = [], {}
+    jobs: list[tuple[str, str, ModelSpec, FitOptions, str]] = []
     for source in sources:
-        for spec in unique_specs:
-            model_dict = spec.to_dict()
-            model_key = json.dumps(model_dict, sort_keys=True)
-            seed = task_seed(options.seed, source, model_key)
-            opts = dataclasses.replace(
-                options, seed=seed, progress=False, backend=None, resume=False
+        jobs += [(source, "fit", spec, options, spec.name) for spec in unique_specs]
+        if wavelength_base is not None:
+            wl_options = wavelength_options or options
+            jobs.append((source, "wavelength", wavelength_base, wl_options, "wavelength"))
+    tasks, names = [], {}
+    for source, kind, spec, opts, label in jobs:
+        model_dict = spec.to_dict()
+        model_key = json.dumps(model_dict, sort_keys=True)
+        if kind != "fit":
+            model_key = f"{kind}:{model_key}"
+        seed = task_seed(options.seed, source, model_key)
+        opts = dataclasses.replace(opts, seed=seed, progress=False, backend=None, resume=False)
+        fingerprint = _sha256_json(
+            {
+                "format": BATCH_FORMAT,
+                "kind": kind,
+                "source": source_key(source),
+                "model": model_dict,
+                "fit": _fit_dict(opts),
+                "priors_sha256": priors_sha,
+                "source_options": asdict(source_options),
+            }
+        )
+        name = safe_name(source, label)
+        if name in names:
+            raise BadInput(
+                f"{source} with {label} and {names[name]} would share the result file "
+                f"{name}; give each model once"
             )
-            fit = asdict(opts)
-            for k in ("progress", "backend", "resume", "priors"):
-                fit.pop(k)
-            fingerprint = _sha256_json(
-                {
-                    "format": BATCH_FORMAT,
-                    "kind": "fit",
-                    "source": source_key(source),
-                    "model": model_dict,
-                    "fit": fit,
-                    "priors_sha256": priors_sha,
-                    "source_options": asdict(source_options),
-                }
-            )
-            name = safe_name(source, spec.name)
-            if name in names:
-                raise BadInput(
-                    f"{source} with {spec.name} and {names[name]} would share the run file "
-                    f"{name}.nc; give each model once"
-                )
-            names[name] = f"{source} with {spec.name}"
-            tasks.append(Task(source, spec.name, spec, opts, source_options, name, fingerprint))
+        names[name] = f"{source} with {label}"
+        tasks.append(Task(source, label, spec, opts, source_options, name, fingerprint, kind))
     return tasks
 
 
@@ -490,16 +525,11 @@ def summary_rows(task: Task, run) -> tuple[list[dict], dict]:
 
 
 def _rows_to_json(rows: list[dict]) -> list[dict]:
-    """Rows with NaN as the string ``"nan"`` (JSON has no NaN; None stays None)."""
-    out = []
-    for r in rows:
-        out.append(
-            {
-                k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
-                for k, v in r.items()
-            }
-        )
-    return out
+    """Rows with non-finite numbers as the strings ``"nan"``, ``"inf"``, ``"-inf"``."""
+    return [
+        {k: (repr(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()}
+        for r in rows
+    ]
 
 
 def _rows_from_json(rows: list[dict]) -> list[dict]:
@@ -523,6 +553,57 @@ def _set_json_attr(run, key: str, value: Any) -> None:
     if key not in encoded:
         encoded.append(key)
     run.attrs["json_attrs"] = json.dumps(encoded)
+
+
+def _batch_attr(task: Task, rows: list[dict], facts: dict, wall_s: float) -> dict:
+    return {
+        "format": BATCH_FORMAT,
+        "kind": task.kind,
+        "fingerprint": task.fingerprint,
+        "source": task.source,
+        "model": task.model,
+        "seed": task.seed,
+        "rows": _rows_to_json(rows),
+        "facts": facts,
+        "wall_s": wall_s,
+    }
+
+
+def _wavelength(task: Task, table) -> tuple[list, dict, dict]:
+    """Run the wavelength test; return (no rows, its facts, the JSON document to write)."""
+    from bayesbrdf.wavelength import wavelength_test
+
+    result = wavelength_test(table, task.spec, task.options, name=task.source)
+    summary = result.summary
+    facts = {
+        "fitted_model": task.spec.name,
+        "converged": all((summary.get("converged") or {}).values()),
+        "wavelength": wavelength_columns(summary),
+    }
+    return [], facts, {"batch": _batch_attr(task, [], facts, 0.0), "summary": summary}
+
+
+def wavelength_columns(summary: dict) -> dict:
+    """The :data:`WAVELENGTH_COLUMNS` of a wavelength-test summary."""
+    elpd = summary.get("elpd") or {}
+    ratios = summary.get("ratios") or {}
+
+    def get(d: dict, *keys):
+        for k in keys:
+            if not isinstance(d, dict) or k not in d:
+                return None
+            d = d[k]
+        return _finite_or_none(d)
+
+    return {
+        "wavelength_verdict": summary.get("verdict"),
+        "wavelength_elpd_H_lambda": get(elpd, "H_lambda", "elpd"),
+        "wavelength_elpd_H_0": get(elpd, "H_0", "elpd"),
+        "wavelength_elpd_H_free": get(elpd, "H_free", "elpd"),
+        "wavelength_bR_over_bG": get(ratios, "b_R/b_G", "mean"),
+        "wavelength_bB_over_bG": get(ratios, "b_B/b_G", "mean"),
+        "wavelength_n_diffraction_cells": summary.get("n_diffraction_cells"),
+    }
 
 
 def _shares_folder(out_path: Path, token: str) -> bool:
@@ -562,32 +643,32 @@ def run_task(task: Task, out_path: str, token: str) -> TaskOutcome:
             allow_nonfinite=so.allow_nonfinite,
             convention=so.convention,
         )
-        fit = fit_table(table, task.spec, task.options)
-        rows, facts = summary_rows(task, fit.run)
-        wall = time.perf_counter() - t0
-        _set_json_attr(
-            fit.run,
-            "batch",
-            {
-                "format": BATCH_FORMAT,
-                "fingerprint": task.fingerprint,
-                "source": task.source,
-                "model": task.model,
-                "seed": task.seed,
-                "rows": _rows_to_json(rows),
-                "facts": facts,
-                "wall_s": wall,
-            },
-        )
         out = Path(out_path)
         payload = None
         written = _shares_folder(out, token)
-        if written:
-            write_run(out, fit.run)
+        if task.kind == "wavelength":
+            rows, facts, doc = _wavelength(task, table)
+            doc["batch"]["wall_s"] = time.perf_counter() - t0
+            data = (json.dumps(_jsonable(doc), indent=1, allow_nan=False) + "\n").encode()
+            if written:
+                with atomic_path(out) as tmp:
+                    tmp.write_bytes(data)
+            else:
+                payload = data
         else:
-            with tempfile.TemporaryDirectory() as tmp:
-                local = write_run(Path(tmp) / out.name, fit.run)
-                payload = local.read_bytes()
+            fit = fit_table(table, task.spec, task.options)
+            rows, facts = summary_rows(task, fit.run)
+            _set_json_attr(
+                fit.run,
+                "batch",
+                _batch_attr(task, rows, facts, time.perf_counter() - t0),
+            )
+            if written:
+                write_run(out, fit.run)
+            else:
+                with tempfile.TemporaryDirectory() as tmp:
+                    local = write_run(Path(tmp) / out.name, fit.run)
+                    payload = local.read_bytes()
         return TaskOutcome(
             task.name,
             True,
@@ -755,15 +836,17 @@ def _folder_lock(out_dir: Path):
 
 
 def _reuse(task: Task, path: Path) -> tuple[TaskOutcome | None, str]:
-    """A finished task's outcome from its run file, or None and why it must run."""
+    """A finished task's outcome from its result file, or None and why it must run."""
     from bayesbrdf.inference.results import read_run, run_info
 
     if not path.exists():
         return None, "new"
     try:
-        run = read_run(path)
-        batch = run_info(run).get("batch") or {}
-    except BadInput:
+        if task.kind == "fit":
+            batch = run_info(read_run(path)).get("batch") or {}
+        else:
+            batch = json.loads(path.read_text(encoding="utf-8")).get("batch") or {}
+    except (BadInput, OSError, ValueError, AttributeError):
         return None, "unreadable"
     if batch.get("fingerprint") != task.fingerprint:
         return None, "settings changed"
@@ -795,16 +878,22 @@ class _State:
         self.versions = _versions()
 
     def write(self, state: str) -> None:
-        rows, errors = [], []
+        rows, errors, verdicts = [], [], {}
         for t in self.tasks:
             o = self.outcomes.get(t.name)
             if o is None:
                 continue
-            if o.ok:
-                rows += o.rows
-            else:
+            if not o.ok:
                 errors.append({"source": t.source, "model": t.model, "error": o.error})
-        _write_csv(self.out_dir / "summary.csv", SUMMARY_COLUMNS, rows)
+            elif t.kind == "wavelength":
+                verdicts[t.source] = o.info.get("wavelength") or {}
+            else:
+                rows += o.rows
+        columns = SUMMARY_COLUMNS
+        if any(t.kind == "wavelength" for t in self.tasks):
+            columns = (*SUMMARY_COLUMNS, *WAVELENGTH_COLUMNS)
+            rows = [r | verdicts.get(r["source"], {}) for r in rows]
+        _write_csv(self.out_dir / "summary.csv", columns, rows)
         _write_csv(self.out_dir / "errors.csv", ERROR_COLUMNS, errors)
         self.write_manifest(state)
 
@@ -827,7 +916,7 @@ class _State:
                 "kind": t.kind,
                 "source": t.source,
                 "model": t.model,
-                "file": f"{t.name}.nc",
+                "file": t.filename,
                 "seed": t.seed,
                 "fingerprint": t.fingerprint,
                 "status": self.status[t.name],
@@ -919,10 +1008,10 @@ def run_batch(
         todo = []
         for t in tasks:
             if force:
-                state.reason[t.name] = "forced" if (out_dir / f"{t.name}.nc").exists() else "new"
+                state.reason[t.name] = "forced" if (out_dir / t.filename).exists() else "new"
                 todo.append(t)
                 continue
-            outcome, why = _reuse(t, out_dir / f"{t.name}.nc")
+            outcome, why = _reuse(t, out_dir / t.filename)
             state.reason[t.name] = why
             if outcome is None:
                 todo.append(t)
@@ -982,7 +1071,7 @@ def _run_todo(state, todo, executor, token, progress, task_fn) -> None:
     def submit(t: Task):
         state.attempts[t.name] += 1
         state.status[t.name] = "running"
-        fut = executor.submit(task_fn, t, str(state.out_dir / f"{t.name}.nc"), token)
+        fut = executor.submit(task_fn, t, str(state.out_dir / t.filename), token)
         futures[fut] = t.name
 
     futures: dict = {}
@@ -1005,7 +1094,7 @@ def _run_todo(state, todo, executor, token, progress, task_fn) -> None:
             crashed = []
             for fut in done:
                 name = futures.pop(fut)
-                outcome = _collect(fut, name, state.out_dir)
+                outcome = _collect(fut, name, state.out_dir / by_name[name].filename)
                 if outcome is None:
                     crashed.append(name)
                 else:
@@ -1018,7 +1107,7 @@ def _run_todo(state, todo, executor, token, progress, task_fn) -> None:
                     done, _ = executor.wait(list(futures), timeout=1.0)
                     for fut in done:
                         name = futures.pop(fut)
-                        outcome = _collect(fut, name, state.out_dir)
+                        outcome = _collect(fut, name, state.out_dir / by_name[name].filename)
                         if outcome is None:
                             crashed.append(name)
                         else:
@@ -1045,8 +1134,8 @@ def _run_todo(state, todo, executor, token, progress, task_fn) -> None:
         bar.close()
 
 
-def _collect(fut, name: str, out_dir: Path) -> TaskOutcome | None:
-    """A finished future's outcome; None when the local pool broke under it."""
+def _collect(fut, name: str, path: Path) -> TaskOutcome | None:
+    """A finished future's outcome (its result file at ``path``); None if the local pool broke."""
     try:
         outcome = fut.result()
     except Exception as e:
@@ -1055,7 +1144,6 @@ def _collect(fut, name: str, out_dir: Path) -> TaskOutcome | None:
         return TaskOutcome(name, False, error=f"worker failed: {_one_line(e)}")
     if not outcome.ok:
         return outcome
-    path = out_dir / f"{name}.nc"
     if outcome.payload is not None:
         try:
             with atomic_path(path) as tmp:

@@ -64,13 +64,19 @@ _SCHEMES = ("tcp", "tls")
 def single_threaded() -> None:
     """Make this process run fits on one thread (batch workers call it before each task).
 
-    Sets :data:`WORKER_ENV` (effective for libraries not loaded yet) and the plan's thread
-    count (effective at once).
+    Sets :data:`WORKER_ENV` (effective for libraries not loaded yet), the plan's thread count
+    and, if numba is loaded already, its parallel regions' thread count (both effective at
+    once).
     """
+    import sys
+
     os.environ.update(WORKER_ENV)
     from bayesbrdf.plan import set_num_threads
 
     set_num_threads(1)
+    numba = sys.modules.get("numba")
+    if numba is not None:  # loaded before NUMBA_NUM_THREADS was set (a long-lived dask worker)
+        numba.set_num_threads(1)
 
 
 def worker_info() -> dict[str, Any]:

@@ -58,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--wavelength",
         action="store_true",
-        help="also the wavelength-consistency verdict of each source (DESIGN §7)",
+        help="also the wavelength-consistency verdict of each source (DESIGN §7; three more "
+        "fits of the first model's base, e.g. lambert+ggx) as summary.csv columns",
     )
 
 
@@ -83,7 +84,13 @@ def _check_priors(path: str, specs: list) -> None:
         )
 
 
-def _check_wavelength() -> None:
+def _wavelength_setup(args: argparse.Namespace, specs: list, options):
+    """The base model and sampling options of the per-source wavelength tasks.
+
+    The base is the first model without its diffraction effect (``auto`` included); with
+    ``--quick`` and no ``--max-steps`` each of the three fits gets the wavelength command's
+    quick step cap.
+    """
     import importlib.util
 
     if importlib.util.find_spec("bayesbrdf.wavelength") is None:
@@ -91,6 +98,16 @@ def _check_wavelength() -> None:
             "--wavelength is not available yet: the wavelength-consistency module "
             "(bayesbrdf.wavelength) is not part of this installation"
         )
+    from bayesbrdf.wavelength import QUICK_MAX_STEPS, hypothesis_specs
+
+    first = specs[0]
+    base = first.without(first.diffraction) if first.diffraction else first
+    hypothesis_specs(base)  # refuses a base it cannot test
+    if args.quick and args.max_steps is None:
+        options = dataclasses.replace(
+            options, max_steps=QUICK_MAX_STEPS, chunk=min(options.chunk, 50)
+        )
+    return base, options
 
 
 def _source_options(args: argparse.Namespace, sources: list[str]):
@@ -147,13 +164,21 @@ def run(args: argparse.Namespace) -> int:
     options = fit_options_from_args(args)
     if args.priors:
         _check_priors(args.priors, specs)
+    wl_base = wl_options = None
     if args.wavelength:
-        _check_wavelength()
+        wl_base, wl_options = _wavelength_setup(args, specs, options)
     if args.jobs is not None and args.jobs < 1:
         raise BadInput(f"--jobs {args.jobs}: must be at least 1")
     sources = expand_sources(args.sources, nbrdf_weights=args.nbrdf_weights)
     source_options = _source_options(args, sources)
-    tasks = make_tasks(sources, specs, options, source_options)
+    tasks = make_tasks(
+        sources,
+        specs,
+        options,
+        source_options,
+        wavelength_base=wl_base,
+        wavelength_options=wl_options,
+    )
     out = _out_dir(args.out)
     settings = {
         "sources": list(args.sources),
@@ -167,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
         "scheduler": args.scheduler,
         "force": bool(args.force),
         "wavelength": bool(args.wavelength),
+        "wavelength_base": wl_base.name if wl_base is not None else None,
     }
     progress = not args.json and sys.stderr.isatty()
     with _sigterm_interrupts():
