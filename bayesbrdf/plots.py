@@ -9,6 +9,7 @@ atomically. Arguments after the data are keyword-only.
 | --- | --- |
 | :func:`plot_dettest` | the derivative test's maps (the 2015 paper's figure 1) |
 | :func:`plot_dettest_prior` | how the per-cell prior behaves: Δ, σ_N, π |
+| :func:`plot_prior_curves` | the likelihood-ratio prior π(N) for a few N_S and σ |
 | :func:`plot_trace` | trace and rank plots of a run, coloured by ensemble |
 | :func:`plot_marginals` | marginal posteriors with 94 % HDIs and the truth when known |
 | :func:`plot_corner` | pair plot (``corner``) with the truth when known |
@@ -36,6 +37,7 @@ __all__ = [
     "plot_likelihood_bench",
     "plot_marginals",
     "plot_ppc",
+    "plot_prior_curves",
     "plot_render",
     "plot_trace",
 ]
@@ -340,6 +342,58 @@ def plot_dettest_prior(results, *, channel: str = "G", names=None, path=None):
         ax.set_ylabel("valid cells")
         ax.legend(fontsize=8, loc="upper center")
         ax.set_title(f"distribution of π, {channel}", fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_prior_curves(n_s=(0.02, 0.1, 0.3), *, sigma=(0.02, 0.05, 0.1), path=None):
+    """The per-cell prior π as a function of N (DESIGN §5), one panel per σ.
+
+    Each curve is the likelihood-ratio prior for one specular reference ``N_S``: diffraction
+    says ``N ~ Normal(0, σ²)``, the specular lobe ``N ~ Normal(N_S, σ²)``, base rate ½, so π
+    crosses ½ at ``N = N_S / 2`` (dotted) and stays near ½ wherever ``|N_S|`` is small compared
+    with σ (cells where the test cannot tell). The paper's hard rule (π high where
+    ``|N| < 0.01``) is drawn in grey for comparison.
+
+    Parameters
+    ----------
+    n_s : sequence of float
+        Specular references ``N_S``, one curve each.
+    sigma : sequence of float
+        Total sds ``sqrt(σ_N² + τ²)``, one panel each.
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from bayesbrdf.dettest import DEFAULT_THRESHOLD, ratio_prior, threshold_prior
+
+    n_s, sigma = list(n_s), list(sigma)
+    if not n_s or not sigma:
+        raise ValueError("give at least one N_S and one σ")
+    span = 1.3 * max(max(abs(v) for v in n_s), 3.0 * max(sigma))
+    n = np.linspace(-span, span, 801)
+    fig = _new_figure(4.6 * len(sigma), 3.8)
+    axes = fig.subplots(1, len(sigma), squeeze=False)[0]
+    for ax, s in zip(axes, sigma, strict=True):
+        ax.plot(
+            n,
+            threshold_prior(n, DEFAULT_THRESHOLD),
+            color="0.6",
+            linewidth=1.0,
+            label=f"paper's rule, |N| < {DEFAULT_THRESHOLD:g}",
+        )
+        for k, v in enumerate(n_s):
+            ax.plot(n, ratio_prior(n, v, s), color=f"C{k}", linewidth=1.6, label=f"N_S = {v:g}")
+            ax.axvline(0.5 * v, color=f"C{k}", linestyle=":", linewidth=1.0)
+        ax.axhline(0.5, color="k", linewidth=0.5)
+        ax.set_xlim(-span, span)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("N (1)")
+        ax.set_ylabel("π (1)")
+        ax.set_title(f"prior π(N), σ = {s:g}  (dotted: N = N_S / 2)", fontsize=10)
+    axes[0].legend(fontsize=8, loc="center left")
     return _finish(fig, path)
 
 

@@ -337,3 +337,19 @@ def test_plot_module_stays_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_prior_curves_cross_one_half_at_half_n_s():
+    fig = plots.plot_prior_curves((0.1, 0.3), sigma=(0.02, 0.05))
+    axes = panels(fig)
+    assert len(axes) == 2
+    for ax in axes:
+        assert ax.get_xlabel() == "N (1)" and ax.get_ylabel() == "π (1)"
+        curves = [ln for ln in ax.get_lines() if ln.get_label().startswith("N_S = ")]
+        assert [ln.get_label() for ln in curves] == ["N_S = 0.1", "N_S = 0.3"]
+        for ln, n_s in zip(curves, (0.1, 0.3), strict=True):
+            x, y = ln.get_xdata(), ln.get_ydata()
+            assert np.interp(0.5 * n_s, x, y) == pytest.approx(0.5, abs=1e-3)
+            assert y[0] > 0.99 and y[-1] < 0.01
+    with pytest.raises(ValueError):
+        plots.plot_prior_curves(())
