@@ -368,3 +368,59 @@ def test_dead_worker_fails_only_its_task(tmp_path):
     assert re.search(r"worker process died \d times", sharp["error"])
     errors = read_csv(tmp_path / "errors.csv")
     assert [e["source"] for e in errors] == ["synthetic:sharp"]
+
+
+# ---- --wavelength: the verdict columns (the three fits stubbed; bayesbrdf.wavelength has its own
+# tests) ---------------------------------------------------------------------------------------
+
+VERDICT = {
+    "verdict": "consistent",
+    "elpd": {h: {"elpd": e, "se": 1.0} for h, e in (("H_lambda", -10.0), ("H_0", -30.0))}
+    | {"H_free": {"elpd": -11.0, "se": 1.0}},
+    "ratios": {"b_R/b_G": {"mean": 1.01}, "b_B/b_G": {"mean": 0.99}},
+    "n_diffraction_cells": 321,
+}
+
+
+def stub_task(task, out_path, token):
+    """Stand-in for run_task: fixed rows for fits, a fixed verdict for wavelength tasks."""
+    if task.kind == "wavelength":
+        facts = {"wavelength": batch_mod.wavelength_columns(VERDICT)}
+        doc = {"batch": batch_mod._batch_attr(task, [], facts, 0.0), "summary": VERDICT}
+        Path(out_path).write_text(json.dumps(doc))
+        return batch_mod.TaskOutcome(task.name, True, info=facts)
+    Path(out_path).write_bytes(b"run")
+    row = {"source": task.source, "model": task.model, "parameter": "alpha", "mean": 0.5}
+    return batch_mod.TaskOutcome(task.name, True, rows=[row])
+
+
+def test_wavelength_verdict_columns_and_resume(tmp_path):
+    spec = ModelSpec.parse("lambert+ggx")
+    tasks = batch_mod.make_tasks(
+        GOOD[:2], [spec], FitOptions(), wavelength_base=spec, wavelength_options=FitOptions()
+    )
+    assert [(t.kind, t.filename) for t in tasks] == [
+        ("fit", "synthetic-metal-no-diffraction__lambert+ggx.nc"),
+        ("wavelength", "synthetic-metal-no-diffraction__wavelength.json"),
+        ("fit", "synthetic-plastic__lambert+ggx.nc"),
+        ("wavelength", "synthetic-plastic__wavelength.json"),
+    ]
+    assert tasks[1].seed != tasks[0].seed
+    pool = LocalPool(1)
+    result = batch_mod.run_batch(tasks, tmp_path, pool, task_fn=stub_task)
+    assert len(result.done) == 4
+    rows = read_csv(tmp_path / "summary.csv")
+    assert list(rows[0]) == [*batch_mod.SUMMARY_COLUMNS, *batch_mod.WAVELENGTH_COLUMNS]
+    for r in rows:
+        assert r["wavelength_verdict"] == "consistent"
+        assert float(r["wavelength_elpd_H_0"]) == -30.0
+        assert float(r["wavelength_bR_over_bG"]) == 1.01
+        assert int(r["wavelength_n_diffraction_cells"]) == 321
+    # a rerun reads the verdict back from its JSON file instead of recomputing it (the stub's
+    # fit "runs" are not readable runs, so those are redone)
+    first = (tmp_path / tasks[1].filename).stat().st_mtime_ns
+    with pool:
+        again = batch_mod.run_batch(tasks[:2], tmp_path, pool, task_fn=stub_task)
+    assert again.skipped == [tasks[1].name]
+    assert (tmp_path / tasks[1].filename).stat().st_mtime_ns == first
+    assert read_csv(tmp_path / "summary.csv")[0]["wavelength_verdict"] == "consistent"
