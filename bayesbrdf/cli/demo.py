@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     text = format_summary(summary)
     _write_text(out / "summary.json", json.dumps(to_jsonable(summary), indent=2) + "\n")
     _write_text(out / "summary.txt", text + "\n")
-    figures = _posterior_figures(result.run, out)
+    figures = _posterior_figures(result, out)
     say(
         f"[4/4] posterior: {out / 'run.nc'}, {out / 'summary.txt'}"
         + "".join(f", {f}" for f in figures)
@@ -93,14 +93,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _posterior_figures(run, out: Path) -> list[str]:
-    """Posterior plots, from whatever :mod:`bayesbrdf.plots` offers."""
-    from bayesbrdf import plots
+def _posterior_figures(result, out: Path) -> list[str]:
+    """Trace, corner (with the truth) and posterior predictive check of the run."""
+    from bayesbrdf.plots import plot_corner, plot_ppc, plot_trace
+    from bayesbrdf.predict import reduced_predictive
 
-    made = []
-    for name, fn in (("corner.png", "plot_corner"), ("trace.png", "plot_trace"),
-                     ("ppc.png", "plot_ppc")):  # fmt: skip
-        if hasattr(plots, fn):
-            getattr(plots, fn)(run, path=out / name)
-            made.append(str(out / name))
-    return made
+    paths = [out / "trace.png", out / "corner.png", out / "ppc.png"]
+    plot_trace(result.run, path=paths[0])
+    plot_corner(result.run, path=paths[1])
+    plot_ppc(reduced_predictive(result.run, result.reduced), path=paths[2])
+    return [str(p) for p in paths]
