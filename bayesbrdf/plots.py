@@ -17,6 +17,7 @@ atomically. Arguments after the data are keyword-only.
 | :func:`plot_render` | lit spheres (the 2015 paper's figure 2(b)): measured, model, sd |
 | :func:`plot_accuracy_fronts` | accuracy against wall time, one front per knob (DESIGN §9) |
 | :func:`plot_likelihood_bench` | the likelihood benchmark's cost per point |
+| :func:`plot_wavelength` | cells against f and x per channel (the 2015 paper's figure 2(a)) |
 
 arviz-plots is not used: its matplotlib backend creates figures through pyplot. The numbers
 (HDIs, nested R-hat, ESS) come from arviz-stats and :mod:`bayesbrdf.inference.diagnostics`.
@@ -40,6 +41,7 @@ __all__ = [
     "plot_prior_curves",
     "plot_render",
     "plot_trace",
+    "plot_wavelength",
 ]
 
 _MASKED_GREY = "0.75"
@@ -888,4 +890,70 @@ def plot_likelihood_bench(result, *, path=None):
         f"{m.get('threads', '?')} threads, load {m.get('load_average', float('nan')):.1f}",
         fontsize=10,
     )
+    return _finish(fig, path)
+
+
+# ---- wavelength consistency ---------------------------------------------------------------------
+
+_CHANNEL_COLOURS = ("tab:red", "tab:green", "tab:blue")
+
+
+def plot_wavelength(figures, *, path=None):
+    """The 2015 paper's figure 2(a): diffraction-dominated cells against f and against x.
+
+    One row per source. Left: the φd-mean BRDF ρ̄ of the cells where the derivative test finds
+    diffraction shaping the channel (π > 0.9, Δ > 0.3) against that channel's frequency
+    f_c = x/λ_c, one colour per channel, log-log, with H_λ's diffraction lobe (posterior mean
+    and 94 % pointwise HDI, per channel) and the posterior-mean Lambert floor kd_c/π (dotted).
+    Right: the same points against x = 2 sin θh cos θd. If S depends on f = x/λ, the channels
+    collapse on the left and are shifted along x (by the λ ratios) on the right; if it does not
+    depend on λ, they collapse on the right instead.
+
+    Parameters
+    ----------
+    figures : FigureData or sequence of FigureData
+        From :func:`bayesbrdf.wavelength.figure_data` (``WavelengthResult.figure``).
+    path : str or os.PathLike, optional
+        Write the figure there as PNG (atomically).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two panels per row.
+    """
+    if not isinstance(figures, list | tuple):
+        figures = [figures]
+    fig = _new_figure(13.0, 4.6 * len(figures) + 0.3)
+    axes = fig.subplots(len(figures), 2, squeeze=False)
+    for (ax_f, ax_x), d in zip(axes, figures, strict=True):
+        for c, ch in enumerate("RGB"):
+            col = _CHANNEL_COLOURS[c]
+            lam_nm = 1000.0 * float(d.wavelengths[c])
+            keep = (d.rho[c] > 0) & (d.f[c] > 0)
+            label = f"{ch} (λ = {lam_nm:.0f} nm, {int(keep.sum())} cells)"
+            for ax, xs in ((ax_f, d.f[c]), (ax_x, d.x[c])):
+                ax.scatter(xs[keep], d.rho[c][keep], s=4, color=col, alpha=0.35, lw=0, label=label)
+            ax_f.fill_between(d.f_grid, d.lobe_low[c], d.lobe_high[c], color=col, alpha=0.18)
+            ax_f.plot(d.f_grid, d.lobe_mean[c], color=col, lw=1.3)
+            if np.isfinite(d.floor[c]):
+                ax_f.axhline(d.floor[c], color=col, lw=0.9, ls=":")
+                ax_f.plot(d.f_grid, d.lobe_mean[c] + d.floor[c], color=col, lw=0.8, ls="--")
+        ax_f.plot([], [], color="k", lw=1.3, label="H_λ lobe S(f): mean, 94 % HDI")
+        if np.isfinite(d.floor).any():
+            ax_f.plot([], [], color="k", lw=0.9, ls=":", label="Lambert floor kd/π")
+            ax_f.plot([], [], color="k", lw=0.8, ls="--", label="S(f) + kd/π")
+        pts = np.concatenate([r[r > 0] for r in d.rho] + [np.array([1e-3])])
+        top = max(float(pts.max()), float(np.nanmax(d.lobe_high)))
+        for ax in (ax_f, ax_x):
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_ylim(max(float(pts.min()) * 0.5, 1e-4), top * 2.0)
+            ax.set_ylabel("ρ̄ (1/sr, φd mean)")
+            ax.grid(True, which="major", alpha=0.25)
+        ax_f.set_xlim(d.f_grid[0], d.f_grid[-1])
+        ax_f.set_xlabel("f = 2 sin θh cos θd / λ_c  (1/µm)")
+        ax_x.set_xlabel("x = 2 sin θh cos θd  (1)")
+        ax_f.set_title(f"{d.name}: against f (verdict {d.verdict}; {d.n_cells} cells)", fontsize=10)
+        ax_x.set_title(f"{d.name}: the same cells against x", fontsize=10)
+        ax_f.legend(fontsize=7, loc="lower left", markerscale=3)
     return _finish(fig, path)

@@ -28,6 +28,7 @@ COMMANDS = (
     "dettest",
     "fit",
     "summarize",
+    "wavelength",
     "batch",
     "render",
     "bench",

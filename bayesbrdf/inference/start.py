@@ -216,14 +216,21 @@ def ensemble_starts(
     lo, hi = bounds[:, 0], bounds[:, 1]
     width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     h = 1e-4 * np.maximum(width, 1.0)
-    cov = _laplace_covariance(hessian(log_post, z0, h), width)
+    # At a MAP on a bound of the support the stencil leaves it (-inf - -inf = NaN there);
+    # _laplace_covariance zeroes those entries, so the NaNs are expected, not a warning.
+    with np.errstate(invalid="ignore"):
+        hess = hessian(log_post, z0, h)
+    cov = _laplace_covariance(hess, width)
     chol = np.linalg.cholesky(inflate * cov)
     sd = np.sqrt(np.diag(cov))
 
     def draw(centre, scale_chol, n):
         out = np.empty((0, p))
-        for _ in range(200):
-            cand = centre + rng.standard_normal((4 * n, p)) @ scale_chol.T
+        for attempt in range(200):
+            # A MAP on a bound (e.g. kd = 0) can leave nearly every draw outside the support:
+            # after every 10 fruitless rounds, halve the scale (no change when draws land).
+            scale = scale_chol * 0.5 ** (attempt // 10)
+            cand = centre + rng.standard_normal((4 * n, p)) @ scale.T
             inside = np.all((cand > lo) & (cand < hi), axis=1)
             cand = cand[inside]
             if len(cand):

@@ -1,0 +1,788 @@
+"""Is the wavelength dependence of S(f) consistent across R, G, B? (DESIGN §7).
+
+Three hypotheses, fitted to the same data with the same base model and the same priors for
+every parameter they share, differing only in the diffraction effect:
+
+- ``H_lambda`` (effect ``diffraction``): one PSD ``(psd_A, psd_b, psd_c)`` seen at
+  f_c = x/λ_c, x = 2 sin θh cos θd (the 2015 paper's eq. 3);
+- ``H_0`` (``diffraction-achromatic``): the same PSD at f = x/λ_G in every channel;
+- ``H_free`` (``diffraction-free``): ``psd_A_c``, ``psd_b_c``, ``psd_c_c`` per channel, still
+  evaluated at f_c = x/λ_c.
+
+They are compared by PSIS-LOO on the reduced data y (the dominance prior is not part of the
+``log_likelihood`` group): the ELPD of each with its SE, and every paired difference
+``a - b`` with ``dse = sqrt(n) * std(elpd_a,i - elpd_b,i)`` over the n shared observations.
+The verdict (:func:`decide`) follows DESIGN §7 with margin 2 dse.
+
+Ratios. ``diffraction-free`` evaluates channel c's lobe at f_c = x/λ_c with its own b_c, so
+``S_c = A_c (1 + b_c² x²/λ_c²)^(-(c_c+1)/2)``. H_λ has ``b_c = b`` in every channel:
+``b_R/b_G = b_B/b_G = 1``. H_0 evaluates every channel at x/λ_G, i.e.
+``b_c/λ_c = b/λ_G``: ``b_c = b λ_c/λ_G``, so ``b_R/b_G = λ_R/λ_G`` and ``b_B/b_G = λ_B/λ_G``
+(1.226 and 0.844 with the default wavelengths). In ``bands:N`` mode H_free's lobes are
+integrated over the bands while H_0 uses the G centroid for every channel; the H_0 values,
+computed from the band centroids, are then approximate. With ``--free-wavelengths`` (H_λ
+only: in H_0 and H_free the ratios λ_R/λ_G, λ_B/λ_G would be unidentified) H_λ predicts
+``b_c = b λ_c/λ*_c`` with λ*_c the sampled wavelengths, i.e. ``b_R/b_G = (λ_R/λ_G) / r_R``
+for the sampled ratio r_R = λ*_R/λ*_G, reported at r's posterior mean; r = 1 is H_0.
+
+Knee. With ``channel_amplitudes="free"`` a free amplitude absorbs the λ^(c+1) of the PSD's
+power-law tail (DESIGN §2.4) and only the position of the knee, b·f ≈ 1, tells H_λ from H_0.
+:func:`knee_check` asks whether the 94 % HDI of the knee frequency 1/psd_b of H_λ and of H_0
+lies inside the f range, in every channel, of the diffraction-dominated cells (the cells of
+DESIGN §4's count: π > 0.9 and Δ > 0.3); if not, the verdict is ``inconclusive``.
+
+Starts. Quick fits of ~17 parameters from a few hundred prior draws can miss the mode, so the
+hypotheses are fitted in the order H_λ, H_0, H_free, and each later fit gets the MAPs of the
+earlier ones, mapped into its own parameters, as extra MAP candidates (H_free contains both
+H_λ and H_0 exactly in effective mode; H_0's G channel equals H_λ's). A hypothesis therefore
+never loses by a bad local optimum that another hypothesis has already escaped. (The seeds
+compete with the prior draws for the ``n_map_starts`` local optimisations: a seed is optimised
+only if it is among the best candidates.)
+"""
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from bayesbrdf.dettest import (
+    AUTO_MIN_CELLS,
+    AUTO_MIN_DELTA,
+    AUTO_MIN_PRIOR,
+    DetTest,
+    n_diffraction_cells,
+)
+from bayesbrdf.errors import BadInput, WorkFailed
+from bayesbrdf.fit import FitOptions, FitOutput, fit_table
+from bayesbrdf.io.table import BRDFTable
+from bayesbrdf.model import ModelSpec, parse_spectral
+from bayesbrdf.physics.lobes import channel_wavelengths, f_coordinate
+from bayesbrdf.physics.psd import psd_2015
+from bayesbrdf.physics.spectral import band_weights, normalised_band_weights
+
+__all__ = [
+    "CI_PROB",
+    "DSE_FACTOR",
+    "EFFECT_OF",
+    "HYPOTHESES",
+    "PAIRS",
+    "QUICK_MAX_STEPS",
+    "VERDICTS",
+    "FigureData",
+    "WavelengthResult",
+    "compare_hypotheses",
+    "decide",
+    "diffraction_cells",
+    "figure_data",
+    "hypothesis_specs",
+    "knee_check",
+    "lobe_curves",
+    "map_parameters",
+    "paired_difference",
+    "predicted_ratios",
+    "ratio_summary",
+    "wavelength_test",
+]
+
+HYPOTHESES = ("H_lambda", "H_0", "H_free")
+#: The diffraction effect each hypothesis adds to the base model.
+EFFECT_OF = {
+    "H_lambda": "diffraction",
+    "H_0": "diffraction-achromatic",
+    "H_free": "diffraction-free",
+}
+VERDICTS = ("consistent", "wavelength-independent", "inconsistent", "inconclusive")
+#: A difference is decisive when it exceeds this many standard errors of the paired difference.
+DSE_FACTOR = 2.0
+#: Probability of the reported HDIs.
+CI_PROB = 0.94
+#: Step cap per walker of each fit with ``--quick`` (``fit --quick`` uses 200): three fits.
+QUICK_MAX_STEPS = 60
+#: The pairs reported in ``delta``, as (a, b) for ``a - b``.
+PAIRS = (("H_lambda", "H_0"), ("H_free", "H_lambda"), ("H_free", "H_0"))
+_RGB = ("R", "G", "B")
+_CURVE_DRAWS = 400
+
+
+# ---- hypotheses ---------------------------------------------------------------------------------
+
+
+def hypothesis_specs(base: ModelSpec) -> dict[str, ModelSpec]:
+    """The three models of DESIGN §7 built on ``base``.
+
+    Parameters
+    ----------
+    base : ModelSpec
+        The base model (e.g. ``lambert+ggx``) and its options. A §7 diffraction effect in it is
+        replaced per hypothesis; ``channel_amplitudes`` applies to H_λ and H_0 (H_free has
+        per-channel amplitudes anyway); ``free_wavelengths`` to H_λ only.
+
+    Returns
+    -------
+    dict
+        ``{"H_lambda": spec, "H_0": spec, "H_free": spec}``.
+
+    Raises
+    ------
+    BadInput
+        For ``rayleigh-rice`` or ``auto`` in the base model, a base without any other effect,
+        or free wavelengths outside the ``effective`` spectral mode.
+    """
+    if base.diffraction in ("rayleigh-rice", "auto"):
+        raise BadInput(
+            f"the wavelength test adds the diffraction effect itself; give the base model "
+            f"without {base.diffraction!r} (e.g. --model lambert+ggx)"
+        )
+    core = base.without(base.diffraction) if base.diffraction else base
+    if not core.effects:
+        raise BadInput("the wavelength test needs a base model, e.g. --model lambert+ggx")
+    if base.free_wavelengths and parse_spectral(base.spectral)[0] != "effective":
+        raise BadInput(
+            f"--free-wavelengths needs --spectral effective, not {base.spectral!r}: in bands "
+            "mode the wavelengths are the band tables'"
+        )
+    out = {}
+    for h in HYPOTHESES:
+        spec = ModelSpec.parse(
+            "+".join((*core.effects, EFFECT_OF[h])),
+            fresnel=core.fresnel,
+            masking=core.masking,
+            channel_amplitudes=core.channel_amplitudes,
+            spectral=core.spectral,
+            wavelengths=core.wavelengths,
+            metal=core.metal,
+            free_ks=core.free_ks,
+            free_wavelengths=core.free_wavelengths and h == "H_lambda",
+        )
+        out[h] = spec
+    return out
+
+
+def _psd_channels(spec: ModelSpec, params: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """``A_c``, and ``b_c`` in H_free's parametrisation (lobe at x/λ_c, fixed λ_c), and ``c_c``."""
+    d = spec.diffraction
+    if d == "diffraction-free":
+        return {
+            k: np.array([params[f"{k}_{c}"] for c in _RGB]) for k in ("psd_A", "psd_b", "psd_c")
+        }
+    if spec.channel_amplitudes == "free":
+        amp = np.array([params[f"psd_A_{c}"] for c in _RGB])
+    else:
+        amp = np.full(3, float(params["psd_A"]))
+    fixed = channel_wavelengths(replace(spec, free_wavelengths=False), {})
+    if d == "diffraction-achromatic":
+        seen = np.full(3, fixed[1])
+    else:
+        seen = channel_wavelengths(spec, params)
+    b = float(params["psd_b"]) * fixed / seen
+    return {"psd_A": amp, "psd_b": b, "psd_c": np.full(3, float(params["psd_c"]))}
+
+
+def map_parameters(
+    params: Mapping[str, float], source: ModelSpec, target: ModelSpec
+) -> dict[str, float]:
+    """Parameters of ``source`` expressed in ``target``'s (the start candidates of the fits).
+
+    Parameters
+    ----------
+    params : mapping
+        Values of ``source.parameter_names`` (and ``sigma0``, copied).
+    source, target : ModelSpec
+        Two of the :func:`hypothesis_specs` models.
+
+    Returns
+    -------
+    dict
+        Values for ``target``: exact (the same lobe in every channel) from H_λ or H_0 to H_free
+        in effective mode and from H_λ to H_0 in the G channel; otherwise the nearest
+        counterpart (shared amplitude: geometric mean; the G channel's b and c).
+    """
+    psd = _psd_channels(source, params)
+    out = {k: float(v) for k, v in params.items() if not k.startswith(("psd_", "lambda_"))}
+    if target.diffraction == "diffraction-free":
+        for key, values in psd.items():
+            out.update({f"{key}_{c}": float(v) for c, v in zip(_RGB, values, strict=True)})
+        return out
+    if target.channel_amplitudes == "free":
+        out.update({f"psd_A_{c}": float(v) for c, v in zip(_RGB, psd["psd_A"], strict=True)})
+    else:
+        out["psd_A"] = float(np.exp(np.mean(np.log(np.maximum(psd["psd_A"], 1e-300)))))
+    out["psd_b"] = float(psd["psd_b"][1])  # the G channel is the same lobe in H_λ and H_0
+    out["psd_c"] = float(psd["psd_c"][1])
+    if target.free_wavelengths:
+        lam = channel_wavelengths(replace(target, free_wavelengths=False), {})
+        out["lambda_R_over_G"] = float(lam[0] / lam[1])
+        out["lambda_B_over_G"] = float(lam[2] / lam[1])
+    return out
+
+
+# ---- comparison and verdict ---------------------------------------------------------------------
+
+
+def paired_difference(elpd_a: np.ndarray, elpd_b: np.ndarray) -> tuple[float, float]:
+    """ELPD difference ``a - b`` and its standard error from pointwise ELPDs.
+
+    Parameters
+    ----------
+    elpd_a, elpd_b : numpy.ndarray
+        (n,) pointwise LOO ELPDs of two models on the same n observations.
+
+    Returns
+    -------
+    tuple of float
+        ``(sum(a - b), sqrt(n) * std(a - b))`` (the standard deviation with ddof 0, as
+        ``arviz_stats.compare`` computes its ``dse``).
+
+    Raises
+    ------
+    ValueError
+        For arrays of different shapes, empty arrays or non-finite values.
+    """
+    a, b = np.asarray(elpd_a, dtype=float), np.asarray(elpd_b, dtype=float)
+    if a.shape != b.shape or a.ndim != 1 or a.size == 0:
+        raise ValueError(f"pointwise ELPDs of shapes {a.shape} and {b.shape} cannot be paired")
+    d = a - b
+    if not np.all(np.isfinite(d)):
+        raise ValueError("pointwise ELPD differences are not finite")
+    return float(d.sum()), float(math.sqrt(d.size) * d.std())
+
+
+def compare_hypotheses(elpd_i: Mapping[str, np.ndarray]) -> dict:
+    """ELPD with SE per hypothesis and the paired differences of :data:`PAIRS`.
+
+    Parameters
+    ----------
+    elpd_i : mapping
+        Hypothesis -> (n,) pointwise ELPD, every hypothesis of :data:`HYPOTHESES`.
+
+    Returns
+    -------
+    dict
+        ``elpd`` -> hypothesis -> ``{elpd, se}`` (se = sqrt(n) std(elpd_i)) and ``delta`` ->
+        ``"A-B"`` -> ``{delta, dse}``.
+    """
+    elpd = {}
+    for h in HYPOTHESES:
+        e = np.asarray(elpd_i[h], dtype=float)
+        elpd[h] = {"elpd": float(e.sum()), "se": float(math.sqrt(e.size) * e.std())}
+    delta = {}
+    for a, b in PAIRS:
+        d, dse = paired_difference(elpd_i[a], elpd_i[b])
+        delta[f"{a}-{b}"] = {"delta": d, "dse": dse}
+    return {"elpd": elpd, "delta": delta}
+
+
+def _diff(delta: Mapping[str, Mapping[str, float]], a: str, b: str) -> tuple[float, float]:
+    """``(elpd_a - elpd_b, dse)`` from ``delta`` in either orientation."""
+    if a == b:
+        return 0.0, 0.0
+    if f"{a}-{b}" in delta:
+        v = delta[f"{a}-{b}"]
+        return float(v["delta"]), float(v["dse"])
+    v = delta[f"{b}-{a}"]
+    return -float(v["delta"]), float(v["dse"])
+
+
+def decide(
+    elpd: Mapping[str, float],
+    delta: Mapping[str, Mapping[str, float]],
+    *,
+    n_cells: int,
+    knee_in_range: bool | None = None,
+    factor: float = DSE_FACTOR,
+    min_cells: int = AUTO_MIN_CELLS,
+) -> tuple[str, list[str]]:
+    """The verdict of DESIGN §7 and the reasons for it.
+
+    Parameters
+    ----------
+    elpd : mapping
+        Hypothesis -> ELPD.
+    delta : mapping
+        ``"A-B"`` -> ``{delta, dse}`` for every pair (either orientation).
+    n_cells : int
+        The derivative test's count of diffraction-dominated cells (§4).
+    knee_in_range : bool or None
+        With free channel amplitudes, whether the observed f range contains the PSD's knee;
+        None when the check does not apply.
+    factor : float
+        Decisive margin in paired standard errors.
+    min_cells : int
+        Smallest diffraction-dominated region that allows a definite verdict.
+
+    Returns
+    -------
+    tuple
+        ``(verdict, reasons)``; the verdict is one of :data:`VERDICTS`.
+    """
+    best = max(HYPOTHESES, key=lambda h: elpd[h])
+
+    def beats(a: str, b: str) -> bool:
+        d, dse = _diff(delta, a, b)
+        return d > factor * dse
+
+    def near_best(h: str) -> bool:
+        d, dse = _diff(delta, best, h)
+        return d <= factor * dse
+
+    reasons = []
+    if n_cells < min_cells:
+        reasons.append(
+            f"diffraction-dominated region too small: {n_cells} cells with π > "
+            f"{AUTO_MIN_PRIOR} and Δ > {AUTO_MIN_DELTA} (need {min_cells})"
+        )
+    if knee_in_range is False:
+        reasons.append(
+            "with free channel amplitudes only the PSD's knee (b f ≈ 1) separates H_lambda "
+            "from H_0, and the knee lies outside the observed f range"
+        )
+    if near_best("H_lambda") and beats("H_lambda", "H_0"):
+        by_elpd = "consistent"
+        why = f"H_lambda within {factor:g} dse of the best and ahead of H_0 by more than that"
+    elif beats("H_0", "H_lambda") and near_best("H_0"):
+        by_elpd = "wavelength-independent"
+        why = f"H_0 ahead of H_lambda by more than {factor:g} dse and within {factor:g} of the best"
+    elif beats("H_free", "H_lambda") and beats("H_free", "H_0"):
+        by_elpd = "inconsistent"
+        why = f"H_free ahead of both H_lambda and H_0 by more than {factor:g} dse"
+    else:
+        by_elpd = "inconclusive"
+        why = f"no hypothesis decisive at {factor:g} dse"
+    if reasons:
+        return "inconclusive", [*reasons, f"(ELPD alone would say {by_elpd}: {why})"]
+    return by_elpd, [why]
+
+
+# ---- cells, f ranges and the knee ---------------------------------------------------------------
+
+
+def diffraction_cells(det: DetTest) -> np.ndarray:
+    """(90, 90, 3) bool: cells where diffraction shapes channel c (π > 0.9, Δ > 0.3, valid).
+
+    The per-channel version of :func:`bayesbrdf.dettest.n_diffraction_cells`' cells.
+    """
+    return det.valid & (det.prior > AUTO_MIN_PRIOR) & (det.delta > AUTO_MIN_DELTA)[..., None]
+
+
+def _x_grid(det: DetTest) -> np.ndarray:
+    return f_coordinate(det.theta_h[:, None], det.theta_d[None, :])
+
+
+def _hdi(draws: np.ndarray) -> tuple[float, float]:
+    import arviz_stats
+
+    lo, hi = np.asarray(arviz_stats.hdi(np.asarray(draws, dtype=float).ravel(), prob=CI_PROB))
+    return float(lo), float(hi)
+
+
+def _stat(draws: np.ndarray) -> dict[str, float]:
+    lo, hi = _hdi(draws)
+    return {"mean": float(np.mean(draws)), "hdi_low": lo, "hdi_high": hi}
+
+
+def _draws(fit: FitOutput, name: str) -> np.ndarray:
+    return np.asarray(fit.run["posterior"][name].values, dtype=float).ravel()
+
+
+def knee_check(fits: Mapping[str, FitOutput], det: DetTest) -> dict:
+    """Whether the observed f range contains the PSD's knee, for H_λ and H_0 (module docs).
+
+    Parameters
+    ----------
+    fits : mapping
+        At least ``"H_lambda"`` and ``"H_0"``.
+    det : DetTest
+        The derivative test of the data (its diffraction-dominated cells give the f range).
+
+    Returns
+    -------
+    dict
+        ``in_range`` (bool), ``f_range`` -> hypothesis -> channel -> ``[f_min, f_max]``
+        (1/µm, None for a channel without such cells), ``knee_f`` -> hypothesis ->
+        ``{mean, hdi_low, hdi_high}`` of 1/psd_b, and ``cells`` per channel.
+    """
+    cells = diffraction_cells(det)
+    x = _x_grid(det)
+    f_range: dict[str, dict] = {}
+    knee: dict[str, dict] = {}
+    ok = True
+    for h in ("H_lambda", "H_0"):
+        fit = fits[h]
+        spec = fit.spec
+        b = _draws(fit, "psd_b")
+        knee[h] = _stat(1.0 / b)
+        lam = _mean_wavelengths(fit)
+        if spec.diffraction == "diffraction-achromatic":
+            lam = np.full(3, lam[1])
+        f_range[h] = {}
+        for c, ch in enumerate(_RGB):
+            xs = x[cells[..., c]]
+            if xs.size == 0:
+                f_range[h][ch] = None
+                ok = False
+                continue
+            lo, hi = float(xs.min() / lam[c]), float(xs.max() / lam[c])
+            f_range[h][ch] = [lo, hi]
+            ok = ok and lo <= knee[h]["hdi_low"] and knee[h]["hdi_high"] <= hi
+    return {
+        "in_range": bool(ok),
+        "f_range": f_range,
+        "knee_f": knee,
+        "cells": {ch: int(cells[..., c].sum()) for c, ch in enumerate(_RGB)},
+    }
+
+
+def _mean_wavelengths(fit: FitOutput) -> np.ndarray:
+    """Channel wavelengths of a fit (µm); the posterior mean ratios with free wavelengths."""
+    spec = fit.spec
+    params = {}
+    if spec.free_wavelengths:
+        for n in ("lambda_R_over_G", "lambda_B_over_G"):
+            params[n] = float(np.mean(_draws(fit, n)))
+    return channel_wavelengths(spec, params)
+
+
+# ---- ratios -------------------------------------------------------------------------------------
+
+
+def predicted_ratios(spec_lambda: ModelSpec, r_sampled: Sequence[float] | None = None) -> dict:
+    """What H_λ and H_0 predict for ``b_R/b_G`` and ``b_B/b_G`` (module docstring).
+
+    Parameters
+    ----------
+    spec_lambda : ModelSpec
+        H_λ's model (its fixed wavelengths, or band centroids in bands mode).
+    r_sampled : sequence of float, optional
+        With free wavelengths, H_λ's posterior mean (λ_R/λ_G, λ_B/λ_G).
+
+    Returns
+    -------
+    dict
+        ``{"b_R/b_G": {"H_lambda": ..., "H_0": ...}, "b_B/b_G": {...}}``.
+    """
+    lam = channel_wavelengths(replace(spec_lambda, free_wavelengths=False), {})
+    fixed = (lam[0] / lam[1], lam[2] / lam[1])
+    r = fixed if r_sampled is None else tuple(float(v) for v in r_sampled)
+    return {
+        key: {"H_lambda": float(fixed[i] / r[i]), "H_0": float(fixed[i])}
+        for i, key in enumerate(("b_R/b_G", "b_B/b_G"))
+    }
+
+
+def ratio_summary(fits: Mapping[str, FitOutput]) -> tuple[dict, dict | None]:
+    """Posterior of H_free's b ratios beside the predictions, and H_λ's sampled λ ratios.
+
+    Returns
+    -------
+    tuple
+        ``ratios`` (``b_R/b_G``, ``b_B/b_G`` -> ``mean``, ``hdi_low``, ``hdi_high``,
+        ``H_lambda``, ``H_0``) and ``wavelength_ratios`` (None unless H_λ sampled them:
+        ``lambda_R/lambda_G``, ``lambda_B/lambda_G`` -> ``mean``, ``hdi_low``, ``hdi_high``,
+        ``assumed`` (the fixed value), ``H_0`` (1)).
+    """
+    free = fits["H_free"]
+    b_g = _draws(free, "psd_b_G")
+    lam_fit = fits["H_lambda"]
+    r_mean = None
+    wl = None
+    if lam_fit.spec.free_wavelengths:
+        lam = channel_wavelengths(replace(lam_fit.spec, free_wavelengths=False), {})
+        wl = {}
+        r_mean = []
+        for key, name, i in (
+            ("lambda_R/lambda_G", "lambda_R_over_G", 0),
+            ("lambda_B/lambda_G", "lambda_B_over_G", 2),
+        ):
+            draws = _draws(lam_fit, name)
+            wl[key] = _stat(draws) | {"assumed": float(lam[i] / lam[1]), "H_0": 1.0}
+            r_mean.append(float(np.mean(draws)))
+    pred = predicted_ratios(lam_fit.spec, r_mean)
+    ratios = {}
+    for key, ch in (("b_R/b_G", "R"), ("b_B/b_G", "B")):
+        ratios[key] = _stat(_draws(free, f"psd_b_{ch}") / b_g) | pred[key]
+    return ratios, wl
+
+
+# ---- the figure's data --------------------------------------------------------------------------
+
+
+@dataclass
+class FigureData:
+    """What :func:`bayesbrdf.plots.plot_wavelength` draws for one source.
+
+    Attributes
+    ----------
+    name : str
+        Source name (row title).
+    verdict : str
+        The verdict, for the title.
+    x : list of numpy.ndarray
+        Per channel, ``x = 2 sin θh cos θd`` of the diffraction-dominated cells.
+    f : list of numpy.ndarray
+        Per channel, ``f_c = x/λ_c`` (1/µm) of the same cells.
+    rho : list of numpy.ndarray
+        Per channel, the φd-mean BRDF ρ̄ (1/sr) of those cells.
+    wavelengths : numpy.ndarray
+        (3,) λ_c used for f (µm).
+    f_grid : numpy.ndarray
+        (n,) frequencies of the lobe curves.
+    lobe_mean, lobe_low, lobe_high : numpy.ndarray
+        (3, n) posterior mean and 94 % pointwise HDI of H_λ's diffraction lobe per channel.
+    floor : numpy.ndarray
+        (3,) posterior mean Lambert floor kd_c/π (NaN without a Lambert lobe).
+    n_cells : int
+        The §4 count.
+    """
+
+    name: str
+    verdict: str
+    x: list
+    f: list
+    rho: list
+    wavelengths: np.ndarray
+    f_grid: np.ndarray
+    lobe_mean: np.ndarray
+    lobe_low: np.ndarray
+    lobe_high: np.ndarray
+    floor: np.ndarray
+    n_cells: int
+
+
+def lobe_curves(fit: FitOutput, f: np.ndarray, n_draws: int = _CURVE_DRAWS) -> np.ndarray:
+    """H_λ's (or H_0's) diffraction lobe per channel as a function of f_c = x/λ_c.
+
+    Parameters
+    ----------
+    fit : FitOutput
+        A fit with effect ``diffraction`` or ``diffraction-achromatic``.
+    f : numpy.ndarray
+        (n,) frequencies (1/µm) in each channel's own coordinate x/λ_c, λ_c the channel's
+        wavelength (posterior mean with free wavelengths).
+    n_draws : int
+        Posterior draws used, evenly spaced over the pooled draws.
+
+    Returns
+    -------
+    numpy.ndarray
+        (S, 3, n) lobe values in 1/sr. In bands mode channel c is the band-weighted lobe at
+        x = f λ_c (centroid λ_c), so the channels need not coincide there.
+    """
+    spec = fit.spec
+    names = [n for n in spec.parameter_names if n.startswith(("psd_", "lambda_"))]
+    draws = {n: _draws(fit, n) for n in names}
+    total = next(iter(draws.values())).size
+    idx = np.unique(np.linspace(0, total - 1, min(n_draws, total)).round().astype(int))
+    lam_c = _mean_wavelengths(fit)
+    x = np.asarray(f, dtype=float)[None, :] * lam_c[:, None]  # (3, n)
+    kind, n_bands = parse_spectral(spec.spectral)
+    out = np.empty((idx.size, 3, x.shape[1]))
+    for s, i in enumerate(idx):
+        p = {n: float(v[i]) for n, v in draws.items()}
+        psd = _psd_channels(spec, p)
+        amp, c = psd["psd_A"][:, None], psd["psd_c"][:, None]
+        b_seen = float(p["psd_b"])
+        if spec.diffraction == "diffraction-achromatic":
+            lam_seen = np.full((3, 1), lam_c[1])
+            out[s] = psd_2015(x / lam_seen, amp, b_seen, c)
+        elif kind == "bands":
+            wl, _ = band_weights(n_bands)
+            w = normalised_band_weights(n_bands)
+            vals = psd_2015(
+                x[:, None, :] / wl[None, :, None], amp[:, :, None], b_seen, c[:, :, None]
+            )
+            out[s] = np.einsum("cj,cjn->cn", w, vals)
+        else:
+            lam_seen = channel_wavelengths(spec, p)[:, None]
+            out[s] = psd_2015(x / lam_seen, amp, b_seen, c)
+    return out
+
+
+def figure_data(fits: Mapping[str, FitOutput], verdict: str, name: str) -> FigureData:
+    """The data of the 2015 paper's figure 2(a) for one source (H_λ's lobe, §4's cells)."""
+    import arviz_stats
+
+    fit = fits["H_lambda"]
+    det = fit.dettest
+    cells = diffraction_cells(det)
+    x = _x_grid(det)
+    lam = _mean_wavelengths(fit)
+    xs = [x[cells[..., c]] for c in range(3)]
+    rho = [fit.reduced.mean[..., c][cells[..., c]] for c in range(3)]
+    fs = [xs[c] / lam[c] for c in range(3)]
+    pos = np.concatenate([v[v > 0] for v in fs])
+    lo, hi = (pos.min(), pos.max()) if pos.size else (0.1, 5.0)
+    f_grid = np.geomspace(max(lo / 4.0, 1e-4), hi * 1.5, 160)
+    curves = lobe_curves(fit, f_grid)
+    band = np.asarray(arviz_stats.hdi(np.moveaxis(curves, 0, -1), prob=CI_PROB))
+    floor = np.full(3, np.nan)
+    if fit.spec.has_lambert:
+        floor = np.array([np.mean(_draws(fit, f"kd_{c}")) for c in _RGB]) / np.pi
+    return FigureData(
+        name=name,
+        verdict=verdict,
+        x=xs,
+        f=fs,
+        rho=rho,
+        wavelengths=lam,
+        f_grid=f_grid,
+        lobe_mean=curves.mean(axis=0),
+        lobe_low=band[..., 0],
+        lobe_high=band[..., 1],
+        floor=floor,
+        n_cells=n_diffraction_cells(det),
+    )
+
+
+# ---- the test -----------------------------------------------------------------------------------
+
+
+def _loo_json(res) -> dict:
+    from bayesbrdf.inference.results import HIGH_K
+
+    k = np.asarray(res.pareto_k, dtype=float)
+    k_max = float(np.max(k))
+    return {
+        "elpd": float(res.elpd),
+        "se": float(res.se),
+        "p_loo": float(res.p_loo),
+        "pareto_k_max": k_max,
+        "n_high_k": int(np.sum(k > HIGH_K)),
+        "k_threshold": float(res.good_k),
+        "reliable": bool(k_max <= res.good_k),
+        "n_obs": int(k.size),
+    }
+
+
+@dataclass
+class WavelengthResult:
+    """Everything :func:`wavelength_test` computed.
+
+    Attributes
+    ----------
+    summary : dict
+        The JSON document of ``bayesbrdf wavelength`` (DESIGN §8 keys and more).
+    fits : dict
+        Hypothesis -> :class:`bayesbrdf.fit.FitOutput`.
+    figure : FigureData
+        The data of figure 2(a).
+    """
+
+    summary: dict
+    fits: dict = field(repr=False)
+    figure: FigureData = field(repr=False)
+
+
+def wavelength_test(
+    table: BRDFTable,
+    base: ModelSpec,
+    options: FitOptions | None = None,
+    *,
+    name: str | None = None,
+) -> WavelengthResult:
+    """Fit H_λ, H_0 and H_free to one table, compare them by LOO and give the verdict.
+
+    Parameters
+    ----------
+    table : BRDFTable
+        The data.
+    base : ModelSpec
+        Base model and options (:func:`hypothesis_specs`).
+    options : FitOptions, optional
+        Sampling settings, the same for the three fits (default ``FitOptions()``).
+    name : str, optional
+        Source name for the summary (default ``table.name``).
+
+    Returns
+    -------
+    WavelengthResult
+
+    Raises
+    ------
+    BadInput
+        From :func:`hypothesis_specs` or the fits (empty channel, no valid derivative-test
+        cell, ...).
+    WorkFailed
+        When the three fits do not share their observations.
+    """
+    t0 = time.perf_counter()
+    options = FitOptions() if options is None else options
+    name = name or table.provenance.get("source") or table.name
+    specs = hypothesis_specs(base)
+    fits: dict[str, FitOutput] = {}
+    maps: dict[str, dict] = {}
+    wall: dict[str, float] = {}
+    map_s: dict[str, float] = {}
+    from bayesbrdf.inference.results import compute_loo, run_info
+
+    loo = {}
+    for h in HYPOTHESES:
+        starts = [map_parameters(maps[g], specs[g], specs[h]) for g in maps]
+        t = time.perf_counter()
+        fits[h] = fit_table(table, specs[h], options, starts=starts)
+        loo[h] = compute_loo(fits[h].run)
+        wall[h] = time.perf_counter() - t
+        map_s[h] = fits[h].map_s
+        maps[h] = run_info(fits[h].run)["map"]
+    sizes = {h: loo[h].elpd_i.size for h in HYPOTHESES}
+    if len(set(sizes.values())) != 1:
+        raise WorkFailed(f"the three fits have different observations ({sizes}); cannot pair")
+    cmp = compare_hypotheses({h: loo[h].elpd_i for h in HYPOTHESES})
+    det = fits["H_lambda"].dettest
+    n_cells = n_diffraction_cells(det)
+    knee = None
+    if base.channel_amplitudes == "free":
+        knee = knee_check(fits, det)
+    elpd_values = {h: v["elpd"] for h, v in cmp["elpd"].items()}
+    verdict, reasons = decide(
+        elpd_values,
+        cmp["delta"],
+        n_cells=n_cells,
+        knee_in_range=None if knee is None else knee["in_range"],
+    )
+    loo_json = {h: _loo_json(loo[h]) for h in HYPOTHESES}
+    unreliable = [h for h in HYPOTHESES if not loo_json[h]["reliable"]]
+    warnings = []
+    if unreliable:
+        warnings.append(
+            "LOO unreliable (Pareto k above threshold) for "
+            + ", ".join(
+                f"{h} (max k {loo_json[h]['pareto_k_max']:.2f} > {loo_json[h]['k_threshold']:.2f}, "
+                f"{loo_json[h]['n_high_k']} obs with k > 0.7)"
+                for h in unreliable
+            )
+        )
+    ratios, wl_ratios = ratio_summary(fits)
+    converged = {}
+    for h in HYPOTHESES:
+        converged[h] = bool(run_info(fits[h].run)["sampling"]["converged"])
+    if not all(converged.values()):
+        warnings.append("not converged: " + ", ".join(h for h in HYPOTHESES if not converged[h]))
+    summary = {
+        "source": name,
+        "verdict": verdict,
+        "reasons": reasons,
+        "warnings": warnings,
+        "elpd": cmp["elpd"],
+        "delta": cmp["delta"],
+        "ratios": ratios,
+        "wavelength_ratios": wl_ratios,
+        "n_diffraction_cells": int(n_cells),
+        "min_diffraction_cells": AUTO_MIN_CELLS,
+        "knee": knee,
+        "loo_reliable": {h: loo_json[h]["reliable"] for h in HYPOTHESES},
+        "loo": loo_json,
+        "converged": converged,
+        "hypotheses": {h: specs[h].name for h in HYPOTHESES},
+        "model": base.to_dict(),
+        "wavelengths": [float(v) for v in channel_wavelengths(specs["H_0"], {})],
+        "seed": options.seed,
+        "max_steps": options.max_steps,
+        "fit_wall_s": wall,
+        "map_s": map_s,
+        "wall_s": time.perf_counter() - t0,
+    }
+    figure = figure_data(fits, verdict, name)
+    summary["wall_s"] = time.perf_counter() - t0
+    return WavelengthResult(summary=summary, fits=fits, figure=figure)

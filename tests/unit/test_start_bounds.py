@@ -1,0 +1,36 @@
+"""Ensemble starts when the MAP sits on a bound of the support (e.g. kd = 0 on a metal)."""
+
+import numpy as np
+
+from bayesbrdf.inference.start import MapResult, ensemble_starts
+
+
+def test_starts_from_a_map_on_bounds_stay_inside_without_warnings():
+    """Five unit-interval parameters whose mode is at 0 plus one wide log-scale one."""
+    lo = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -14.0])
+    hi = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 9.0])
+
+    def log_post(z):
+        z = np.atleast_2d(z)
+        inside = np.all((z > lo) & (z < hi), axis=1)
+        v = -200.0 * z[:, :5].sum(axis=1) - 0.5 * (z[:, 5] - 1.0) ** 2
+        return np.where(inside, v, -np.inf)
+
+    z0 = np.array([2e-5] * 5 + [1.0])  # the optimiser's inner bound, as find_map leaves it
+    m = MapResult(z=z0, log_post=float(log_post(z0)[0]), optima=z0[None],
+                  optima_log_post=np.zeros(1), n_evaluations=0)  # fmt: skip
+    starts = ensemble_starts(
+        log_post,
+        m,
+        n_ensembles=3,
+        n_walkers=16,
+        bounds=np.column_stack([lo, hi]),
+        rng=np.random.default_rng(0),
+    )
+    assert starts.shape == (3, 16, 6)
+    flat = starts.reshape(-1, 6)
+    assert np.all((flat > lo) & (flat < hi))
+    assert np.all(np.isfinite(log_post(flat)))
+    # The ensembles are still distinct (overdispersed), not collapsed onto the MAP.
+    centres = starts.mean(axis=1)
+    assert np.ptp(centres[:, 5]) > 0.1
