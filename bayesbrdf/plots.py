@@ -402,11 +402,12 @@ def plot_prior_curves(n_s=(0.02, 0.1, 0.3), *, sigma=(0.02, 0.05, 0.1), path=Non
 # ---- convergence --------------------------------------------------------------------------------
 
 
-def plot_trace(run, *, var_names=None, path=None):
+def plot_trace(run, *, var_names=None, max_walkers: int | None = 16, path=None):
     """Trace and rank plots of a run, coloured by ensemble.
 
-    One row per parameter: left, every walker's kept draws (after burn-in and thinning),
-    coloured by the ensemble it belongs to; right, the rank plot per ensemble: the histogram of
+    One row per parameter: left, the walkers' kept draws (after burn-in and thinning),
+    coloured by the ensemble they belong to (at most ``max_walkers`` evenly spaced walkers per
+    ensemble, so that the traces stay readable); right, the rank plot per ensemble: the histogram of
     the ranks of the ensemble's draws among all draws, relative to the uniform count (flat at 1
     when the ensembles sample the same distribution). Row titles give nested R-hat (over the
     ensembles) and bulk ESS.
@@ -417,6 +418,8 @@ def plot_trace(run, *, var_names=None, path=None):
         A run (:func:`bayesbrdf.inference.results.read_run`).
     var_names : sequence of str, optional
         Parameters to show (default: every scalar posterior variable).
+    max_walkers : int or None
+        Traces drawn per ensemble (None: all); the rank plots always use every walker.
     path : str or os.PathLike, optional
         Write the figure there as PNG (atomically).
 
@@ -441,6 +444,8 @@ def plot_trace(run, *, var_names=None, path=None):
         steps = np.arange(n_draw)
         for j, e in enumerate(labels):
             rows = draws[ens == e]
+            if max_walkers is not None and len(rows) > max_walkers:
+                rows = rows[np.linspace(0, len(rows) - 1, max_walkers).round().astype(int)]
             ax_t.plot(steps, rows.T, color=colours[j], linewidth=0.5, alpha=0.35)
         ax_t.set_xlim(0, max(n_draw - 1, 1))
         ax_t.set_xlabel("kept draw (after burn-in, thinned)")
@@ -453,7 +458,7 @@ def plot_trace(run, *, var_names=None, path=None):
             r = ranks[ens == e].reshape(-1)
             counts, _ = np.histogram(r, bins=edges)
             expected = r.size / n_bins
-            ax_r.stairs(counts / expected, edges, color=colours[j], linewidth=1.3)
+            ax_r.stairs(counts / expected, edges, color=colours[j], linewidth=1.3, baseline=None)
         ax_r.axhline(1.0, color="k", linestyle="--", linewidth=0.8)
         ax_r.set_xlim(edges[0], edges[-1])
         ax_r.set_ylim(bottom=0.0)
@@ -466,13 +471,19 @@ def plot_trace(run, *, var_names=None, path=None):
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], color=colours[j], linewidth=2.0) for j in range(len(labels))]
+    per = int(np.max(np.bincount(ens - ens.min()))) if ens.size else 0
+    shown = (
+        f" (traces: {max_walkers} of {per} per ensemble)"
+        if max_walkers and per > max_walkers
+        else ""
+    )
     fig.legend(
         handles,
         [f"ensemble {e}" for e in labels],
         loc="outside upper center",
         ncols=min(len(labels), 8),
         fontsize=9,
-        title="walkers coloured by ensemble",
+        title="walkers coloured by ensemble" + shown,
         title_fontsize=9,
     )
     return _finish(fig, path)

@@ -353,3 +353,17 @@ def test_prior_curves_cross_one_half_at_half_n_s():
             assert y[0] > 0.99 and y[-1] < 0.01
     with pytest.raises(ValueError):
         plots.plot_prior_curves(())
+
+
+def test_trace_draws_at_most_max_walkers_per_ensemble():
+    run = fake_run(n_ens=2, walkers=10)
+    fig = plots.plot_trace(run, var_names=["alpha"], max_walkers=4)
+    trace = panels(fig)[0]
+    assert len(trace.get_lines()) == 8
+    assert "4 of 10 per ensemble" in fig.legends[0].get_title().get_text()
+    steps = [p for p in panels(fig)[1].patches if isinstance(p, StepPatch)]
+    assert sum(s.get_data().values.mean() for s in steps) == pytest.approx(2.0)  # all walkers
+    assert (
+        len(panels(plots.plot_trace(run, var_names=["alpha"], max_walkers=None))[0].get_lines())
+        == 20
+    )
