@@ -460,7 +460,8 @@ class TaskOutcome:
         One line, when not ``ok``.
     traceback : str or None
     wall_s : float
-        Wall time of the task in the worker (open, fit, summary, write).
+        Wall time of the task in the worker (open, fit, summary), as stored in the result;
+        ``info["write_s"]`` is the time it took to write it.
     worker : dict
         Host, pid and thread settings of the worker.
     written : bool
@@ -648,7 +649,8 @@ def run_task(task: Task, out_path: str, token: str) -> TaskOutcome:
         written = _shares_folder(out, token)
         if task.kind == "wavelength":
             rows, facts, doc = _wavelength(task, table)
-            doc["batch"]["wall_s"] = time.perf_counter() - t0
+            wall = time.perf_counter() - t0
+            doc["batch"]["wall_s"] = wall
             data = (json.dumps(_jsonable(doc), indent=1, allow_nan=False) + "\n").encode()
             if written:
                 with atomic_path(out) as tmp:
@@ -658,11 +660,8 @@ def run_task(task: Task, out_path: str, token: str) -> TaskOutcome:
         else:
             fit = fit_table(table, task.spec, task.options)
             rows, facts = summary_rows(task, fit.run)
-            _set_json_attr(
-                fit.run,
-                "batch",
-                _batch_attr(task, rows, facts, time.perf_counter() - t0),
-            )
+            wall = time.perf_counter() - t0
+            _set_json_attr(fit.run, "batch", _batch_attr(task, rows, facts, wall))
             if written:
                 write_run(out, fit.run)
             else:
@@ -673,11 +672,11 @@ def run_task(task: Task, out_path: str, token: str) -> TaskOutcome:
             task.name,
             True,
             rows=rows,
-            wall_s=time.perf_counter() - t0,
+            wall_s=wall,
             worker=worker_info(),
             written=written,
             payload=payload,
-            info=facts,
+            info=facts | {"write_s": time.perf_counter() - t0 - wall},
         )
     except Exception as e:  # a failing task is recorded, never raised
         return TaskOutcome(
@@ -929,7 +928,10 @@ class _State:
                     "worker": o.worker or None,
                     "error": o.error,
                     "traceback": o.traceback,
-                    **{k: o.info.get(k) for k in ("fitted_model", "converged", "n_steps")},
+                    **{
+                        k: o.info.get(k)
+                        for k in ("fitted_model", "converged", "n_steps", "write_s")
+                    },
                 }
             tasks.append(entry)
         doc = {

@@ -339,7 +339,7 @@ class DaskExecutor(Executor):
                 n_workers=self._n_local,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                dashboard_address=":0",  # no dashboard (no bokeh); its HTTP server on a free port
                 env=dict(WORKER_ENV),
                 silence_logs=logging.ERROR,
             )

@@ -139,7 +139,7 @@ def test_dask_cluster_gives_the_same_numbers(local_batch, corrupt, tmp_path):
         n_workers=2,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",  # a free port: 8787 may be taken
         silence_logs=logging.ERROR,
     ) as cluster:
         address = cluster.scheduler_address
