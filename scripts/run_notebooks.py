@@ -88,7 +88,9 @@ def execute_notebook(path: Path, *, quick: bool, figures: Path, timeout: int = 3
                 timeout=timeout,
                 resources={"metadata": {"path": str(path.parent)}},
             )
-            client.execute()
+            # We own the kernel manager, so ask nbclient to shut the kernel down and close its
+            # channels (it leaves a manager it was given running by default: unclosed sockets).
+            client.execute(cleanup_kc=True)
         return nb
     finally:
         for k, v in old.items():
