@@ -708,6 +708,8 @@ class BatchResult:
     elapsed_s : float
     nonfinite : list of str
         Tasks whose summary holds a NaN or infinite statistic.
+    errors : dict
+        Failed task name -> its one-line error.
     """
 
     out_dir: Path
@@ -717,6 +719,7 @@ class BatchResult:
     failed: list
     elapsed_s: float
     nonfinite: list
+    errors: dict = field(default_factory=dict)
 
     @property
     def summary_path(self) -> Path:
@@ -1045,6 +1048,9 @@ def run_batch(
             for t in tasks
             if t.name in state.outcomes and _has_nonfinite(state.outcomes[t.name].rows)
         ],
+        errors={
+            t.name: state.outcomes[t.name].error for t in tasks if state.status[t.name] == "failed"
+        },
     )
 
 

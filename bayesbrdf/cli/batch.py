@@ -214,7 +214,10 @@ def run(args: argparse.Namespace) -> int:
         "summary": str(result.summary_path),
         "errors": str(result.errors_path),
         "manifest": str(result.manifest_path),
-        "failed_tasks": [{"source": t.source, "model": t.model} for t in failed],
+        "failed_tasks": [
+            {"source": t.source, "model": t.model, "error": result.errors.get(t.name)}
+            for t in failed
+        ],
         "nonfinite": result.nonfinite,
     }
     emit(args, payload, _text(payload, executor))
@@ -240,13 +243,16 @@ def _text(p: dict, executor) -> str:
         if executor.kind == "local"
         else f"dask at {executor.address} ({executor.n_workers} worker thread(s))"
     )
-    return "\n".join(
-        [
-            f"batch {p['out']}: {p['tasks']} task(s), {p['done']} done "
-            f"({p['skipped']} already complete), {p['failed']} failed, "
-            f"{p['elapsed_s']:.1f} s on {where}",
-            f"summary  {p['summary']}",
-            f"errors   {p['errors']}",
-            f"manifest {p['manifest']}",
-        ]
-    )
+    lines = [
+        f"batch {p['out']}: {p['tasks']} task(s), {p['done']} done "
+        f"({p['skipped']} already complete), {p['failed']} failed, "
+        f"{p['elapsed_s']:.1f} s on {where}",
+        f"summary  {p['summary']}",
+        f"errors   {p['errors']}",
+        f"manifest {p['manifest']}",
+    ]
+    shown = p["failed_tasks"][:5]
+    lines += [f"failed   {f['source']} ({f['model']}): {f['error']}" for f in shown]
+    if len(p["failed_tasks"]) > len(shown):
+        lines.append(f"failed   ... and {len(p['failed_tasks']) - len(shown)} more")
+    return "\n".join(lines)
