@@ -424,3 +424,21 @@ def test_wavelength_verdict_columns_and_resume(tmp_path):
     assert again.skipped == [tasks[1].name]
     assert (tmp_path / tasks[1].filename).stat().st_mtime_ns == first
     assert read_csv(tmp_path / "summary.csv")[0]["wavelength_verdict"] == "consistent"
+
+
+def remote_task(task, out_path, token):
+    """Stand-in for run_task on a worker without the batch folder: the bytes come back."""
+    seen = batch_mod._shares_folder(Path(out_path), token)
+    wrong = batch_mod._shares_folder(Path(out_path), token + "x")
+    payload = f"{task.name} {seen} {wrong}".encode()
+    return batch_mod.TaskOutcome(task.name, True, payload=payload, written=False)
+
+
+def test_results_come_back_when_workers_do_not_share_the_folder(tmp_path):
+    tasks = batch_mod.make_tasks(GOOD[:1], [ModelSpec.parse("lambert+ggx")], FitOptions())
+    with LocalPool(1) as pool:
+        result = batch_mod.run_batch(tasks, tmp_path, pool, task_fn=remote_task)
+    assert result.done == [tasks[0].name]
+    # the client wrote what the worker sent; the token told the worker it shares the folder
+    assert (tmp_path / tasks[0].filename).read_bytes() == f"{tasks[0].name} True False".encode()
+    assert not list(tmp_path.glob(".*.tmp"))
