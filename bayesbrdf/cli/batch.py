@@ -105,7 +105,7 @@ def _wavelength_setup(args: argparse.Namespace, specs: list, options):
     hypothesis_specs(base)  # refuses a base it cannot test
     if args.quick and args.max_steps is None:
         options = dataclasses.replace(
-            options, max_steps=QUICK_MAX_STEPS, chunk=min(options.chunk, 50)
+            options, max_steps=QUICK_MAX_STEPS, chunk=min(options.chunk, QUICK_MAX_STEPS)
         )
     return base, options
 

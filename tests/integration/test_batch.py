@@ -442,3 +442,29 @@ def test_results_come_back_when_workers_do_not_share_the_folder(tmp_path):
     # the client wrote what the worker sent; the token told the worker it shares the folder
     assert (tmp_path / tasks[0].filename).read_bytes() == f"{tasks[0].name} True False".encode()
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_wavelength_without_its_module_is_bad_input(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "bayesbrdf.wavelength" else real(name, *a),
+    )
+    out = tmp_path / "runs"
+    code, _, stderr = run_cli("batch", "synthetic:plastic", "--out", out, "--wavelength")
+    assert code == 2 and "--wavelength is not available yet" in stderr
+    assert not out.exists()
+
+
+def test_wavelength_refuses_a_base_it_cannot_test(tmp_path):
+    # a diffraction lobe alone leaves no base model to add the three hypotheses to
+    out = tmp_path / "runs"
+    argv = ("batch", "synthetic:plastic", "--out", out, "--model", "diffraction", "--wavelength")
+    code, _, stderr = run_cli(*argv)
+    assert code == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "base model" in lines[0]
+    assert not out.exists()
