@@ -789,6 +789,7 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
             raise ValueError(f"every row needs {key!r}")
     defaults = dict(defaults or {})
     knobs = list(dict.fromkeys(str(r["knob"]) for r in rows))
+    labels: dict[tuple, tuple] = {}
     fig = _new_figure(18.0, 5.2)
     axes = fig.subplots(1, len(_FRONT_METRICS), squeeze=False)[0]
     for k_i, knob in enumerate(knobs):
@@ -812,9 +813,7 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
             ax.scatter(t[front], e[front], color=colour, s=28, zorder=3)
             ax.scatter(t[~front], e[~front], facecolors="none", edgecolors=colour, s=28, zorder=3)
             for ti, ei, v in zip(t, e, vals, strict=True):
-                ax.annotate(
-                    v, (ti, ei), textcoords="offset points", xytext=(3, 3), fontsize=7, color=colour
-                )
+                labels.setdefault((id(ax), ti, ei), (ax, []))[1].append((v, colour))
                 if defaults.get(knob) == v:
                     ax.scatter(
                         [ti],
@@ -825,11 +824,27 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
                         linewidths=1.2,
                         zorder=4,
                     )
+    # one label per point; settings that share a point (e.g. every knob at its default, which
+    # is one and the same run) are joined
+    for (_, ti, ei), (ax, items) in labels.items():
+        colour = items[0][1] if len(items) == 1 else "k"
+        text = ", ".join(dict.fromkeys(v for v, _ in items))
+        ax.annotate(
+            text, (ti, ei), textcoords="offset points", xytext=(3, 3), fontsize=7, color=colour
+        )
     plain = FuncFormatter(lambda v, _: f"{v:g}")
+
+    def _minor(v, _):  # label 2 and 5 times a power of ten, as the major ticks of short spans
+        lead = round(v / 10.0 ** np.floor(np.log10(v))) if v > 0 else 0
+        return f"{v:g}" if lead in (2, 5) else ""
+
     for ax, (key, label, scale) in zip(axes, _FRONT_METRICS, strict=True):
         ax.set_xscale("log")
         ax.set_yscale(scale)
         ax.xaxis.set_major_formatter(plain)
+        lo, hi = ax.get_xlim()
+        short = lo > 0 and hi / lo < 10.0  # under a decade: label every minor tick
+        ax.xaxis.set_minor_formatter(plain if short else FuncFormatter(_minor))
         if scale == "log":
             ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
             ax.yaxis.set_major_formatter(plain)
