@@ -1,4 +1,4 @@
-"""Benchmarks (DESIGN §8, §9). For now: the likelihood benchmark.
+"""The likelihood benchmark (DESIGN §8); accuracy and peers are in bench_accuracy, bench_peers.
 
 ``bench_likelihood`` times the standard workload of DESIGN §8: 32 walkers, the reduced 90×90
 MERL grid, 3 channels, ``lambert+ggx+diffraction`` with Schlick Fresnel at the effective

@@ -1,33 +1,83 @@
-"""``bayesbrdf bench likelihood [--quick]``: the benchmarks of DESIGN §8–§9.
+"""``bayesbrdf bench likelihood | accuracy | peers [--quick]``: the benchmarks of DESIGN §8–§9.
 
-Only ``likelihood`` exists so far; ``accuracy`` and ``peers`` are added to :data:`BENCHMARKS`
-as their modules appear.
+- ``likelihood``: ns per point of the compiled model + Gaussian log-likelihood
+  (:func:`bayesbrdf.bench.bench_likelihood`).
+- ``accuracy``: each knob of DESIGN §9 swept on synthetic data with known truth: wall time,
+  prediction error, posterior error, coverage (:func:`bayesbrdf.bench_accuracy.bench_accuracy`);
+  ``--out DIR`` writes ``accuracy_vs_time.csv``, ``.png`` and ``.json``.
+- ``peers``: the same model and data fitted by least squares, by lmfit-emcee and by ``fit``
+  (:func:`bayesbrdf.bench_peers.bench_peers`); ``--out DIR`` writes ``peers.csv`` and
+  ``peers.json``.
 """
 
 import argparse
+import shlex
+import sys
 
 from bayesbrdf.cli.output import emit
 from bayesbrdf.errors import BadInput
 
-__all__ = ["BENCHMARKS", "HELP", "add_arguments", "likelihood_text", "run"]
+__all__ = [
+    "BENCHMARKS",
+    "HELP",
+    "accuracy_text",
+    "add_arguments",
+    "likelihood_text",
+    "peers_text",
+    "run",
+]
 
-HELP = "benchmarks: likelihood (ns per point of the compiled model + Gaussian log-likelihood)"
+HELP = (
+    "benchmarks: likelihood (ns per point), accuracy (what each knob's accuracy costs in "
+    "time), peers (least squares and lmfit-emcee beside fit)"
+)
 
 #: Benchmarks by name, in the order ``--help`` lists them.
-BENCHMARKS = ("likelihood",)
+BENCHMARKS = ("likelihood", "accuracy", "peers")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``which``, ``--quick``, ``--repeats``, ``--threads`` and ``--seed``."""
+    """Add ``which`` and the options of the three benchmarks."""
     parser.add_argument("which", choices=BENCHMARKS, help="which benchmark to run")
     parser.add_argument(
-        "--quick", action="store_true", help="fewer timed repeats (5 instead of 30)"
+        "--quick",
+        action="store_true",
+        help="likelihood: 5 timed repeats instead of 30; accuracy: two values per knob, one "
+        "seed, 10 MCMC steps; peers: 2 x 26 walkers, 100 steps",
     )
-    parser.add_argument("--repeats", type=int, metavar="N", help="timed calls per figure")
-    parser.add_argument(
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="(first) seed (default 0)")
+    g = parser.add_argument_group("likelihood")
+    g.add_argument("--repeats", type=int, metavar="N", help="timed calls per figure")
+    g.add_argument(
         "--threads", type=int, metavar="N", help="threads of the compiled kernels (default: CPUs)"
     )
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="seed (default: 0)")
+    g = parser.add_argument_group("accuracy and peers")
+    g.add_argument("--out", metavar="DIR", help="write the CSV (and PNG) files into DIR")
+    g.add_argument(
+        "--max-steps",
+        type=int,
+        metavar="N",
+        help="fixed MCMC steps per walker (accuracy: 200, quick 10; peers: 1000, quick 100)",
+    )
+    g.add_argument(
+        "--walkers",
+        type=int,
+        metavar="N",
+        help="walkers per ensemble (accuracy: the mcmc knob's default, 32, quick 26; "
+        "peers: 32, quick 26)",
+    )
+    g.add_argument(
+        "--ensembles", type=int, metavar="N", help="ensembles (accuracy 2; peers 4, quick 2)"
+    )
+    g.add_argument(
+        "--seeds", type=int, metavar="N", help="accuracy: seeds per setting (3, quick 1)"
+    )
+    g.add_argument(
+        "--knob",
+        action="append",
+        metavar="K",
+        help="accuracy: sweep only this knob (phi_d, spectral, data, mcmc; repeatable)",
+    )
 
 
 def likelihood_text(r: dict) -> str:
@@ -56,16 +106,142 @@ def likelihood_text(r: dict) -> str:
     return "\n".join(lines)
 
 
+def accuracy_text(r: dict) -> str:
+    """The readable form of the accuracy benchmark's result: the rows, then the fronts."""
+    lines = [
+        f"{'knob':9} {'value':11} {'wall_s':>8} {'pred_error':>10} {'knob_err':>9} "
+        f"{'post_error':>10} {'covered':>7}"
+    ]
+    for row in r["rows"]:
+        mark = " *" if row["default"] else ""
+        lines.append(
+            f"{row['knob']:9} {row['value']:11} {row['wall_s']:8.1f} {row['pred_error']:10.2e} "
+            f"{row['pred_error_knob']:9.2e} {row['post_error']:10.2f} {row['covered']:7.2f}{mark}"
+        )
+    lines.append("(* default; knob_err: prediction error against the setting exact in this knob)")
+    for knob, f in r["fronts"].items():
+        verdict = "on the front" if f["on_front"] else "NOT on the front"
+        worse = "; ".join(f"{k}: {', '.join(v)}" for k, v in f["dominated_by"].items() if v)
+        lines.append(
+            f"{knob}: default {f['default']} {verdict}"
+            + (f" (faster and better: {worse})" if worse else "")
+        )
+    for kind, path in r.get("files", {}).items():
+        lines.append(f"wrote {kind}: {path}")
+    return "\n".join(lines)
+
+
+def peers_text(r: dict) -> str:
+    """The readable form of the peers benchmark's result."""
+    w = r["workload"]
+    lines = [
+        f"data         synthetic:{w['preset']} ({w['n_obs']} observations), model {w['model']}",
+        f"budget       {w['walkers']} walkers x {w['steps']} steps for both samplers",
+        f"{'method':22} {'wall_s':>8} {'min ESS/s':>10} {'post_error':>10} recovered",
+    ]
+    for m in r["methods"]:
+        ess = m.get("min_ess_per_s")
+        lines.append(
+            f"{m['method']:22} {m['wall_s']:8.1f} "
+            f"{(f'{ess:10.3f}' if ess is not None else '         -')} "
+            f"{m['post_error']:10.2f} {'yes' if m['recovered'] else 'no'}"
+        )
+    lines.append(
+        f"ess_per_s_ratio_vs_lmfit  {r['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
+        f"{'met' if r['target_met'] else 'not met'}); sampling time only "
+        f"{r['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
+        f"{r['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
+    )
+    if r.get("ess_per_s_ratio_no_dominance_vs_lmfit") is not None:
+        lines.append(
+            "ess_per_s_ratio_no_dominance_vs_lmfit  "
+            f"{r['ess_per_s_ratio_no_dominance_vs_lmfit']:.2f}"
+        )
+    for kind, path in r.get("files", {}).items():
+        lines.append(f"wrote {kind}: {path}")
+    return "\n".join(lines)
+
+
+def _positive(name: str, value: int | None) -> None:
+    if value is not None and value < 1:
+        raise BadInput(f"{name} must be >= 1, got {value}")
+
+
+def _log(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    return "bayesbrdf " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ""
+
+
+def _write_json(out: str | None, name: str, result: dict) -> None:
+    """With ``--out DIR``, also write the JSON document to ``DIR/name`` (atomically)."""
+    if out is None:
+        return
+    import json
+    from pathlib import Path
+
+    from bayesbrdf.atomic import atomic_path
+    from bayesbrdf.cli.output import to_jsonable
+
+    path = Path(out) / name
+    result.setdefault("files", {})["json"] = str(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(to_jsonable(result), indent=2, allow_nan=False) + "\n")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the chosen benchmark and print its figures."""
-    from bayesbrdf.bench import bench_likelihood
     from bayesbrdf.plan import set_num_threads
 
-    repeats = args.repeats if args.repeats is not None else (5 if args.quick else 30)
-    if repeats < 1:
-        raise BadInput(f"--repeats must be >= 1, got {repeats}")
+    for name in ("repeats", "max_steps", "walkers", "seeds"):
+        _positive(f"--{name.replace('_', '-')}", getattr(args, name))
+    if args.ensembles is not None and args.ensembles < 2:
+        raise BadInput(f"--ensembles must be >= 2 (nested R-hat), got {args.ensembles}")
     if args.threads is not None:
         set_num_threads(args.threads)
-    result = bench_likelihood(repeats=repeats, seed=args.seed)
-    emit(args, result, likelihood_text(result))
+    if args.which == "likelihood":
+        from bayesbrdf.bench import bench_likelihood
+
+        repeats = args.repeats if args.repeats is not None else (5 if args.quick else 30)
+        result = bench_likelihood(repeats=repeats, seed=args.seed)
+        emit(args, result, likelihood_text(result))
+        return 0
+    if args.which == "accuracy":
+        from dataclasses import replace
+
+        from bayesbrdf.bench_accuracy import FULL_BUDGET, QUICK_BUDGET, bench_accuracy
+
+        budget = QUICK_BUDGET if args.quick else FULL_BUDGET
+        changes = {
+            k: getattr(args, k)
+            for k in ("max_steps", "walkers", "ensembles", "seeds")
+            if getattr(args, k) is not None
+        }
+        result = bench_accuracy(
+            quick=args.quick,
+            budget=replace(budget, **changes),
+            knobs=args.knob,
+            first_seed=args.seed,
+            out=args.out,
+            log=_log,
+            command=_command_line(args),
+        )
+        _write_json(args.out, "accuracy_vs_time.json", result)
+        emit(args, result, accuracy_text(result))
+        return 0
+    from bayesbrdf.bench_peers import bench_peers
+
+    result = bench_peers(
+        quick=args.quick,
+        walkers=args.walkers,
+        ensembles=args.ensembles,
+        steps=args.max_steps,
+        seed=args.seed,
+        out=args.out,
+        log=_log,
+    )
+    _write_json(args.out, "peers.json", result)
+    emit(args, result, peers_text(result))
     return 0

@@ -37,5 +37,5 @@ def test_bench_data_are_the_model_with_one_percent_noise():
 
 def test_bench_refuses_bad_options(capsys):
     assert main(["bench", "likelihood", "--repeats", "0"]) == 2
-    assert main(["bench", "accuracy"]) == 2
+    assert main(["bench", "nonsense"]) == 2
     assert "error" in capsys.readouterr().err
