@@ -31,3 +31,6 @@ lint: venv
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+notebooks: venv
+	$(BIN)/python scripts/run_notebooks.py
