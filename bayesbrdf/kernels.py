@@ -51,6 +51,7 @@ __all__ = [
     "MASK_SEPARABLE",
     "MODE_COMPONENTS",
     "MODE_LOGLIKE",
+    "MODE_LOG_RHO",
     "MODE_POINTWISE",
     "MODE_RHO",
     "NDF_BECKMANN",
@@ -73,7 +74,8 @@ NDF_NONE, NDF_GGX, NDF_BECKMANN = 0, 1, 2
 MASK_HEIGHT_CORRELATED, MASK_SEPARABLE = 0, 1
 FRESNEL_NONE, FRESNEL_SCHLICK, FRESNEL_CONDUCTOR, FRESNEL_DIELECTRIC, FRESNEL_FIXED = 0, 1, 2, 3, 4
 DIFF_NONE, DIFF_PSD, DIFF_RAYLEIGH_RICE = 0, 1, 2
-MODE_RHO, MODE_COMPONENTS, MODE_LOGLIKE, MODE_POINTWISE = 0, 1, 2, 3
+#: MODE_LOG_RHO: the log-likelihood sums, and ``log(ρ + ε)`` written to ``out`` on the way.
+MODE_RHO, MODE_COMPONENTS, MODE_LOGLIKE, MODE_POINTWISE, MODE_LOG_RHO = 0, 1, 2, 3, 4
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _INV_PI = 1.0 / math.pi
@@ -544,6 +546,10 @@ def _task(sw, pts, smp, wk, data, eps, w, p0, npt, out, buf):
     for c in range(3):
         for j in range(npt):
             wide[c * npt + j] = log_(lamb[c, j] + spec[c, j] + diff[c, j] + eps)
+    if sw.mode == MODE_LOG_RHO:
+        for c in range(3):
+            for j in range(npt):
+                out[0, w, p0 + j, c] = wide[c * npt + j]
     _log_variance(sigma2, data.s2_noise, p0, npt, wide2)
     for c in range(3):
         for j in range(npt):
@@ -576,8 +582,8 @@ def run_plan(sw, pts, smp, wk, data, eps, out, partial, block, n_blocks):
     eps : float
         ε of ``log(ρ + ε)``.
     out : numpy.ndarray
-        (k, W, n, 3): ρ (k = 1), the components lambert, specular, diffraction (k = 3), or the
-        pointwise log-likelihood (k = 1); unused in ``MODE_LOGLIKE``.
+        (k, W, n, 3): ρ (k = 1), the components lambert, specular, diffraction (k = 3), the
+        pointwise log-likelihood or ``log(ρ + ε)`` (k = 1); unused in ``MODE_LOGLIKE``.
     partial : numpy.ndarray
         (W, n_tiles): per-task log-likelihood sums (likelihood modes).
     block, n_blocks : int

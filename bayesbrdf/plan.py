@@ -947,6 +947,8 @@ class GaussianData:
         if not ok.any():
             return ok, None
         out, partial = plan._run(mode, theta[ok], sigma0[ok], self._data)
+        if mode == _kernels().MODE_LOG_RHO:
+            return ok, (partial.sum(axis=1), out[0])
         return ok, (partial.sum(axis=1) if mode == _kernels().MODE_LOGLIKE else out[0])
 
     def loglike(self, theta, sigma0) -> np.ndarray:
@@ -956,6 +958,29 @@ class GaussianData:
         if values is not None:
             result[ok] = values
         return _checked(result, f"the {self.plan.spec.name} likelihood")
+
+    def loglike_and_log_rho(self, theta, sigma0) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`loglike` and the ``log(ρ + ε)`` it computed on the way, from one evaluation.
+
+        Returns
+        -------
+        loglike : numpy.ndarray
+            (W,), as :meth:`loglike`.
+        log_rho_t : numpy.ndarray
+            (n_points · 3, W), C-contiguous: row ``3 p + c`` is point p, channel c; the columns
+            of walkers whose log-likelihood is ``-inf`` are 0.
+        """
+        ok, values = self._run(_kernels().MODE_LOG_RHO, theta, sigma0)
+        result = np.full(ok.shape, -np.inf)
+        if values is None:
+            return result, np.zeros((3 * self.plan.n_points, ok.size))
+        result[ok] = values[0]
+        log_rho_t = np.ascontiguousarray(values[1].reshape(values[1].shape[0], -1).T)
+        if not ok.all():
+            full = np.zeros((log_rho_t.shape[0], ok.size))
+            full[:, ok] = log_rho_t
+            log_rho_t = full
+        return _checked(result, f"the {self.plan.spec.name} likelihood"), log_rho_t
 
     def pointwise(self, theta, sigma0) -> np.ndarray:
         """(W, n_points, 3) terms of :meth:`loglike`, 0 where masked."""

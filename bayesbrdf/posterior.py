@@ -162,9 +162,13 @@ class DominanceTerm:
     def __call__(self, rho: np.ndarray) -> np.ndarray:
         """The term per walker, ``(W,)`` (a fused compiled kernel; equals the numpy form)."""
         log_rho_t = np.ascontiguousarray(np.log(rho.reshape(rho.shape[0], -1) + self.eps).T)
+        return self.from_log_rho(log_rho_t)
+
+    def from_log_rho(self, log_rho_t: np.ndarray) -> np.ndarray:
+        """The term per walker from ``log(ρ̄ + ε)`` laid out (points · channels, W), C order."""
         dh, dd = self._d_h, self._d_d
         return _dominance_kernel()(
-            log_rho_t,
+            np.ascontiguousarray(log_rho_t),
             dh.indptr, dh.indices, dh.data,
             dd.indptr, dd.indices, dd.data,
             self._t_h, self._t_d, self._t_norm,
@@ -184,9 +188,11 @@ def _dominance_kernel():
     Loops run over (cell, channel) pairs outside and walkers inside, so every stencil read
     is a contiguous row of walkers; pairs are split into blocks that run in parallel, each
     accumulating its own partial sums. ``fastmath`` reassociates the sums (differences from
-    the numpy form are ~1e-15 relative).
+    the numpy form are ~1e-15 relative); exp and log are the plan kernels' vectorisable ones.
     """
     import numba
+
+    from bayesbrdf.kernels import exp_, log_
 
     @numba.njit(parallel=True, cache=True, fastmath=True)
     def kernel(log_rho_t, hp, hi, hv, dp, di, dv, t_h, t_d, t_norm, prior, n_s, inv2s2, pi_min):
@@ -216,8 +222,8 @@ def _dominance_kernel():
                     big_n = 0.0
                     if den > 0.0:
                         big_n = min(1.0, max(-1.0, (g_h[w] * t_h[i] + g_d[w] * t_d[i]) / den))
-                    q = min(1.0 - pi_min, max(pi_min, 1.0 / (1.0 + np.exp(b * big_n - a))))
-                    acc[w] += np.log(p * q + (1.0 - p) * (1.0 - q))
+                    q = min(1.0 - pi_min, max(pi_min, 1.0 / (1.0 + exp_(b * big_n - a))))
+                    acc[w] += log_(p * q + (1.0 - p) * (1.0 - q))
         return partial.sum(axis=0)
 
     return kernel
@@ -300,11 +306,11 @@ class LogPosterior:
             dom = 0.0 if self.dominance is None else self._dominance(x)
             return self.log_likelihood(x) + dom
         theta, sigma0 = self._split(x)
+        if self.likelihood == "normal":  # one fused evaluation gives both terms' inputs
+            ll, log_rho_t = self._gaussian.loglike_and_log_rho(theta, sigma0)
+            return ll + self.beta * self.dominance.from_log_rho(log_rho_t)
         rho = self.plan.evaluate(theta)
-        if self.likelihood == "normal":  # the fused kernel beats numpy on the same rho
-            ll = self._gaussian.loglike(theta, sigma0)
-        else:
-            ll = np.sum(self._pointwise_from_rho(rho, sigma0), axis=(1, 2))
+        ll = np.sum(self._pointwise_from_rho(rho, sigma0), axis=(1, 2))
         return ll + self.beta * self.dominance(rho)
 
     def log_likelihood(self, x: np.ndarray) -> np.ndarray:

@@ -334,6 +334,13 @@ def test_gaussian_loglike_and_pointwise_match_numpy(reduced):
     np.testing.assert_allclose(pw[:4].sum(axis=(1, 2)), got[:4], rtol=1e-12)
     data = plan.gaussian(y, s2, mask)
     np.testing.assert_array_equal(data.loglike(theta, sigma0), got)
+    # One evaluation for both the likelihood and the dominance term's log(ρ + ε).
+    ll, log_rho_t = data.loglike_and_log_rho(theta, sigma0)
+    np.testing.assert_array_equal(ll, got)
+    assert log_rho_t.shape == (3 * scene.n_points, 5) and log_rho_t.flags.c_contiguous
+    want = np.log(plan.evaluate(theta[:4]) + 1e-3).reshape(4, -1).T
+    np.testing.assert_allclose(log_rho_t[:, :4], want, rtol=1e-14, atol=1e-14)
+    assert np.all(log_rho_t[:, 4] == 0.0)  # the walker outside the support
 
 
 def test_walkers_outside_the_physical_ranges_get_minus_infinity(reduced):

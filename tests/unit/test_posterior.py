@@ -72,6 +72,18 @@ def test_log_posterior_is_never_nan(draw):
     assert np.isfinite(v).all() or (v == -np.inf).all()
 
 
+@pytest.mark.parametrize("likelihood", ["normal", "student-t"])
+def test_log_posterior_is_prior_plus_likelihood_plus_beta_times_the_numpy_dominance(likelihood):
+    plan, priors, data, dom, *_, truth = _setup()
+    post = LogPosterior(plan, priors, data, likelihood=likelihood, dominance=dom, beta=0.7)
+    no_dom = LogPosterior(plan, priors, data, likelihood=likelihood)
+    x = np.array([[truth[n] for n in plan.parameter_names] + [0.05]] * 3)
+    x[:, plan.parameter_names.index("alpha")] *= [1.0, 1.2, 0.8]
+    z = priors.to_unconstrained(x)
+    want = no_dom(z) + 0.7 * dom.reference(plan.evaluate(x[:, :-1]))
+    np.testing.assert_allclose(post(z), want, rtol=1e-10)
+
+
 def test_alpha_at_its_lower_bound_is_finite():
     plan, priors, data, dom, *_, truth = _setup()
     post = LogPosterior(plan, priors, data, dominance=dom)
