@@ -387,11 +387,14 @@ def _defaults(budget: Budget) -> dict[str, str]:
             for k, v in DEFAULTS.items()}  # fmt: skip
 
 
-def fronts(rows: Sequence[Mapping], defaults: Mapping[str, str]) -> dict:
+def fronts(
+    rows: Sequence[Mapping], defaults: Mapping[str, str], *, time_key: str = "wall_s"
+) -> dict:
     """Whether each knob's default is on its Pareto front (DESIGN §9), per error measure.
 
-    A setting dominates the default when it is faster (``wall_s``) and strictly more accurate:
-    lower ``pred_error`` or ``post_error``, or higher ``covered``.
+    A setting dominates the default when it is faster (``time_key``: ``wall_s``, or ``cpu_s``,
+    which a loaded machine disturbs less) and strictly more accurate: lower ``pred_error`` or
+    ``post_error``, or higher ``covered``.
 
     Returns
     -------
@@ -411,9 +414,9 @@ def fronts(rows: Sequence[Mapping], defaults: Mapping[str, str]) -> dict:
                 r["value"]
                 for r in sel
                 if r is not d
-                and r["wall_s"] < d["wall_s"]
-                and sign * r[key] < sign * d[key]
-                and np.isfinite(r[key])
+                and float(r[time_key]) < float(d[time_key])
+                and sign * float(r[key]) < sign * float(d[key])
+                and np.isfinite(float(r[key]))
             ]
         out[knob] = {
             "default": dval,
@@ -463,7 +466,8 @@ def bench_accuracy(
     Returns
     -------
     dict
-        ``rows`` (dicts with :data:`COLUMNS`), ``fronts`` (:func:`fronts`), ``defaults``,
+        ``rows`` (dicts with :data:`COLUMNS`), ``fronts`` (:func:`fronts` on wall time),
+        ``fronts_cpu`` (on CPU time), ``defaults``,
         ``config`` (data, model, budget, machine), ``files``.
     """
     from bayesbrdf.bench_exact import exact_grid, exact_table
@@ -536,6 +540,7 @@ def bench_accuracy(
     return {
         "rows": rows,
         "fronts": fronts(rows, {k: defaults[k] for k in knobs}),
+        "fronts_cpu": fronts(rows, {k: defaults[k] for k in knobs}, time_key="cpu_s"),
         "defaults": {k: defaults[k] for k in knobs},
         "config": config,
         "files": files,

@@ -12,8 +12,9 @@ and fine structure are the network's) and writes, under ``results/``:
 - ``wavelength_nbrdf_fig2a.png``: the 2015 paper's figure 2(a), one row per material.
 
 The CSV is rewritten after every material, so an interrupted run keeps what it finished.
-Default: the six materials below with ``--max-steps 1500`` per fit (3 fits per material; about
-an hour and a half on a busy 2-core machine); ``--quick`` uses the command's quick settings.
+Default: the six materials below, each fit with the default sampler settings (4 ensembles)
+capped at ``--max-steps 600`` (3 fits per material; one to two hours on a busy 2-core
+machine); ``--quick`` uses the command's quick settings instead.
 ``BAYESBRDF_DATA`` defaults to ``../shared/data``.
 """
 
@@ -106,7 +107,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--materials", nargs="+", help="nbrdf names (default: the six above)")
     ap.add_argument("--quick", action="store_true", help="the command's --quick settings")
-    ap.add_argument("--max-steps", type=int, default=1500, help="step cap per fit")
+    ap.add_argument("--max-steps", type=int, default=600, help="step cap per fit")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "results"), help="output folder")
     args = ap.parse_args(argv)

@@ -119,13 +119,14 @@ def accuracy_text(r: dict) -> str:
             f"{row['pred_error_knob']:9.2e} {row['post_error']:10.2f} {row['covered']:7.2f}{mark}"
         )
     lines.append("(* default; knob_err: prediction error against the setting exact in this knob)")
-    for knob, f in r["fronts"].items():
-        verdict = "on the front" if f["on_front"] else "NOT on the front"
-        worse = "; ".join(f"{k}: {', '.join(v)}" for k, v in f["dominated_by"].items() if v)
-        lines.append(
-            f"{knob}: default {f['default']} {verdict}"
-            + (f" (faster and better: {worse})" if worse else "")
-        )
+    for label, key in (("wall time", "fronts"), ("CPU time", "fronts_cpu")):
+        for knob, f in r.get(key, {}).items():
+            verdict = "on the front" if f["on_front"] else "NOT on the front"
+            worse = "; ".join(f"{k}: {', '.join(v)}" for k, v in f["dominated_by"].items() if v)
+            lines.append(
+                f"{knob} ({label}): default {f['default']} {verdict}"
+                + (f" (faster and better: {worse})" if worse else "")
+            )
     for kind, path in r.get("files", {}).items():
         lines.append(f"wrote {kind}: {path}")
     return "\n".join(lines)

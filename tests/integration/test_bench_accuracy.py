@@ -128,6 +128,8 @@ def test_fronts_flag_a_faster_and_more_accurate_setting():
     assert not f["on_front"]
     assert f["dominated_by"] == {"pred_error": [], "post_error": ["fast"], "covered": []}
     assert fronts(rows[:2], {"k": "d"})["k"]["on_front"]
+    as_read = [{k: str(v) for k, v in r.items()} | {"cpu_s": "1"} for r in rows]  # csv strings
+    assert fronts(as_read, {"k": "d"}, time_key="cpu_s")["k"]["on_front"]  # equal CPU times
 
 
 def test_bad_knob_values_are_bad_input(capsys):
@@ -162,8 +164,8 @@ def test_quick_accuracy_benchmark_produces_every_column(tmp_path, capsys):
     # bands:9 is far closer to the exact spectrum than the effective wavelengths.
     assert by["spectral", "bands:9"]["pred_error"] < 0.1 * by["spectral", "effective"]["pred_error"]
     assert by["phi_d", "K=4"]["pred_error_knob"] > 100 * by["phi_d", "tabulated"]["pred_error_knob"]
-    assert set(doc["fronts"]) == set(KNOBS)
-    for f in doc["fronts"].values():
+    assert set(doc["fronts"]) == set(doc["fronts_cpu"]) == set(KNOBS)
+    for f in (*doc["fronts"].values(), *doc["fronts_cpu"].values()):
         assert isinstance(f["on_front"], bool)
 
     with open(tmp_path / "accuracy_vs_time.csv") as fh:
