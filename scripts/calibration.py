@@ -11,8 +11,11 @@ without (β = 0), with default (full-convergence) settings, and writes
 
 Resumable: datasets already in results/calibration.csv are skipped.
 
-    .venv/bin/python scripts/calibration.py --n 40            # the full tier (hours on 2 cores)
+    .venv/bin/python scripts/calibration.py --n 40 --jobs 2   # the full tier (hours on 2 cores)
     .venv/bin/python scripts/calibration.py --n 4 --quick     # a smoke run
+
+With ``--jobs N`` the fits run in N single-threaded worker processes
+(:class:`bayesbrdf.executors.LocalPool`); this process writes the files as fits finish.
 
 Parameter distribution (model lambert+ggx+diffraction, Schlick, height-correlated,
 effective wavelengths): kd_c ~ U(0.01, 0.3); alpha ~ logU(0.03, 0.3); ks ~ logU(0.3, 3);
@@ -132,20 +135,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--betas", default="1,0", help="dominance weights (default 1,0)")
     ap.add_argument("--quick", action="store_true", help="quick fits (a smoke run)")
     ap.add_argument("--out", default=str(ROOT / "results"), help="output folder")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     cal = out / "calibration.csv"
     rows = read_rows(cal)
     done = {(int(r["dataset"]), float(r["beta"])) for r in rows}
-    for i in range(args.n):
-        for beta in (float(b) for b in args.betas.split(",")):
-            if (i, beta) in done:
-                continue
-            rows += fit_one(i, beta, args.quick)
-            write_csv(cal, rows, FIELDS)
-            write_csv(out / "dominance_prior.csv", dominance_table(rows),
-                      list(dominance_table(rows)[0]))  # fmt: skip
-            print(f"dataset {i} beta {beta}: done ({len(rows)} rows)", file=sys.stderr, flush=True)
+    todo = [
+        (i, beta)
+        for i in range(args.n)
+        for beta in (float(b) for b in args.betas.split(","))
+        if (i, beta) not in done
+    ]
+
+    def record(i: int, beta: float, new: list[dict]) -> None:
+        rows.extend(new)
+        rows.sort(key=lambda r: (int(r["dataset"]), -float(r["beta"])))
+        write_csv(cal, rows, FIELDS)
+        table = dominance_table(rows)
+        write_csv(out / "dominance_prior.csv", table, list(table[0]))
+        print(f"dataset {i} beta {beta}: done ({len(rows)} rows)", file=sys.stderr, flush=True)
+
+    if args.jobs <= 1:
+        for i, beta in todo:
+            record(i, beta, fit_one(i, beta, args.quick))
+        return 0
+    from bayesbrdf.executors import LocalPool
+
+    with LocalPool(args.jobs) as pool:
+        futures = {pool.submit(fit_one, i, beta, args.quick): (i, beta) for i, beta in todo}
+        for fut in pool.as_completed(futures):
+            record(*futures[fut], fut.result())
     return 0
 
 

@@ -48,9 +48,11 @@ def test_full_recovery(preset):
                 round(s["wall_s"], 1),
             ]
         )
-        assert abs(p["mean"] - value) <= 3.5 * p["sd"], (preset, name, p, value)
-    _append(ROOT / "results" / "full_recovery.csv", rows, preset)
+    _append(ROOT / "results" / "full_recovery.csv", rows, preset)  # written pass or fail
     assert s["converged"]
+    for name, value in truth["parameters"].items():
+        p = s["parameters"][name]
+        assert abs(p["mean"] - value) <= 3.5 * p["sd"], (preset, name, p, value)
     assert misses <= 1
 
 
