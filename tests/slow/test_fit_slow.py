@@ -6,6 +6,7 @@ results/dominance_prior.csv).
 """
 
 import csv
+import os
 import sys
 from pathlib import Path
 
@@ -86,7 +87,8 @@ def _append(path: Path, rows: list, preset: str) -> None:
 def test_calibration_with_and_without_the_dominance_prior():
     import calibration
 
-    calibration.main(["--n", "40", "--betas", "1,0"])
+    # Resumable: datasets already in results/calibration.csv are not fitted again.
+    calibration.main(["--n", "40", "--betas", "1,0", "--jobs", str(os.cpu_count() or 1)])
     rows = calibration.read_rows(ROOT / "results" / "calibration.csv")
     for beta in (1.0, 0.0):
         sub = [r for r in rows if float(r["beta"]) == beta and int(r["dataset"]) < 40]
