@@ -947,9 +947,12 @@ class GaussianData:
         if not ok.any():
             return ok, None
         out, partial = plan._run(mode, theta[ok], sigma0[ok], self._data)
-        if mode == _kernels().MODE_LOG_RHO:
+        kn = _kernels()
+        if mode == kn.MODE_LOGLIKE:
+            return ok, partial.sum(axis=1)
+        if mode == kn.MODE_LOG_RHO:
             return ok, (partial.sum(axis=1), out[0])
-        return ok, (partial.sum(axis=1) if mode == _kernels().MODE_LOGLIKE else out[0])
+        return ok, out[0]
 
     def loglike(self, theta, sigma0) -> np.ndarray:
         """(W,) Gaussian log-likelihood per walker; see :meth:`Plan.gaussian_loglike`."""
