@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 PYTHON_FOUND = $(shell scripts/find-python)
 export BAYESBRDF_DATA ?= $(abspath ../shared/data)
 
-.PHONY: venv demo test test-slow lint results notebooks bench clean
+.PHONY: venv demo test test-slow lint notebooks clean
 
 $(BIN)/.installed: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON_FOUND) -m venv $(VENV)
