@@ -1,4 +1,7 @@
-"""Atomic file writes: write to a temporary file beside the target, then rename."""
+"""Where results go: an existing output folder, and atomic writes.
+
+An atomic write goes to a temporary file beside the target, then is renamed onto it.
+"""
 
 import contextlib
 import os
@@ -6,7 +9,25 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path"]
+from bayesbrdf.errors import BadInput
+
+__all__ = ["atomic_path", "output_folder"]
+
+
+def output_folder(out: str | os.PathLike | None) -> Path | None:
+    """``out`` as a Path, checked to be an existing folder (None stays None).
+
+    Raises
+    ------
+    BadInput
+        When ``out`` is not an existing folder.
+    """
+    if out is None:
+        return None
+    folder = Path(out)
+    if not folder.is_dir():
+        raise BadInput(f"output folder {folder} does not exist; create it first")
+    return folder
 
 
 @contextlib.contextmanager

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
+from bayesbrdf.atomic import atomic_path, output_folder
 from bayesbrdf.errors import BadInput
 
 __all__ = [
@@ -487,11 +487,7 @@ def bench_accuracy(
         if dv not in values[k]:
             values[k] = (dv, *values[k])
     settings = _settings(values, knobs)
-    out_dir = None
-    if out is not None:
-        out_dir = Path(out)
-        if not out_dir.is_dir():
-            raise BadInput(f"output folder {out_dir} does not exist; create it first")
+    out_dir = output_folder(out)
 
     preset = PRESETS[PRESET]
     base_spec = preset.spec

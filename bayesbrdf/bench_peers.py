@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
+from bayesbrdf.atomic import atomic_path, output_folder
 from bayesbrdf.errors import BadInput
 from bayesbrdf.reduce import Reduced
 
@@ -382,7 +382,7 @@ def bayesbrdf_fit(
     ``dominance=False`` turns the dominance prior off (``--det-prior-weight 0``): the same
     kind of posterior as lmfit's, at the likelihood's cost alone.
     """
-    from bayesbrdf.fit import FitOptions, fit_table
+    from bayesbrdf.fit import QUICK, FitOptions, fit_table
     from bayesbrdf.inference.results import run_info, summarize
 
     options = FitOptions(
@@ -393,7 +393,7 @@ def bayesbrdf_fit(
         seed=seed,
         min_ess=math.inf,
         det_prior_weight=1.0 if dominance else 0.0,
-        **({"n_candidates": 300, "n_map_starts": 2} if quick else {}),
+        **({k: QUICK[k] for k in ("n_candidates", "n_map_starts")} if quick else {}),
     )
     c0 = time.process_time()
     out = fit_table(table, spec, options)
@@ -459,11 +459,7 @@ def bench_peers(
     steps = steps or (100 if quick else 1000)
     if walkers < 1 or ensembles < 2 or steps < 1:
         raise BadInput("peers needs walkers >= 1, ensembles >= 2 and steps >= 1")
-    out_dir = None
-    if out is not None:
-        out_dir = Path(out)
-        if not out_dir.is_dir():
-            raise BadInput(f"output folder {out_dir} does not exist; create it first")
+    out_dir = output_folder(out)
     preset = PRESETS[PRESET]
     spec = preset.spec
     if spec.name != _MODEL or spec.fresnel != "schlick" or spec.spectral != "effective":
