@@ -35,6 +35,7 @@ from bayesbrdf.reduce import DEFAULT_EPS, RawSample, Reduced
 __all__ = [
     "FINE_CAMERA",
     "FINE_STEP_NM",
+    "camera_d65_density",
     "exact_grid",
     "exact_table",
     "fine_band_weights",
@@ -52,13 +53,42 @@ _RANGE_NM = (380.0, 780.0)
 _RGB = ("R", "G", "B")
 
 
+def camera_d65_density(camera: str = FINE_CAMERA) -> tuple[np.ndarray, np.ndarray]:
+    """Camera sensitivity times CIE D65 on the 1 nm grid 380-780 nm, clipped at 0.
+
+    The spectral density behind the ``bands:N`` tables (``scripts/make_spectral_tables.py``)
+    and the 1 nm reference (:func:`fine_band_weights`). Sensitivities are aligned to the grid
+    by colour-science (which is imported here).
+
+    Parameters
+    ----------
+    camera : str
+        A key of ``colour.MSDS_CAMERA_SENSITIVITIES``.
+
+    Returns
+    -------
+    wavelengths_nm : numpy.ndarray
+        (401,) nm.
+    density : numpy.ndarray
+        (401, 3) >= 0, columns R, G, B.
+    """
+    import colour
+
+    lo, hi = _RANGE_NM
+    shape = colour.SpectralShape(lo, hi, FINE_STEP_NM)
+    cam = colour.MSDS_CAMERA_SENSITIVITIES[camera].copy().align(shape)
+    d65 = colour.SDS_ILLUMINANTS["D65"].copy().align(shape)
+    density = np.clip(np.asarray(cam.values, dtype=float), 0.0, None)
+    density = density * np.asarray(d65.values, dtype=float)[:, None]
+    return np.arange(lo, hi + 0.5 * FINE_STEP_NM, FINE_STEP_NM), density
+
+
 @functools.cache
 def fine_band_weights() -> tuple[np.ndarray, np.ndarray]:
     """The 1 nm spectral reference: wavelengths and normalised channel weights.
 
-    ``w_c(λ_j) ∝ S_c(λ_j) D65(λ_j) Δ_j`` on the 1 nm grid 380-780 nm, with trapezoidal
-    weights Δ_j (½ at the ends), S_c the :data:`FINE_CAMERA` sensitivities aligned to 1 nm by
-    colour-science and clipped at 0; each row sums to 1.
+    ``w_c(λ_j) ∝ S_c(λ_j) D65(λ_j) Δ_j`` (:func:`camera_d65_density` of :data:`FINE_CAMERA`)
+    with trapezoidal weights Δ_j (½ at the ends); each row sums to 1.
 
     Returns
     -------
@@ -67,19 +97,12 @@ def fine_band_weights() -> tuple[np.ndarray, np.ndarray]:
     weights : numpy.ndarray
         (3, 401) >= 0, rows R, G, B (read-only).
     """
-    import colour
-
-    lo, hi = _RANGE_NM
-    shape = colour.SpectralShape(lo, hi, FINE_STEP_NM)
-    cam = colour.MSDS_CAMERA_SENSITIVITIES[FINE_CAMERA].copy().align(shape)
-    d65 = colour.SDS_ILLUMINANTS["D65"].copy().align(shape)
-    density = np.clip(np.asarray(cam.values, dtype=float), 0.0, None)
-    density = density * np.asarray(d65.values, dtype=float)[:, None]  # (401, 3)
+    wl_nm, density = camera_d65_density(FINE_CAMERA)
     trapezoid = np.ones(density.shape[0])
     trapezoid[[0, -1]] = 0.5
     w = (density * trapezoid[:, None]).T
     w = np.ascontiguousarray(w / w.sum(axis=1, keepdims=True))
-    wl = np.arange(lo, hi + 0.5 * FINE_STEP_NM, FINE_STEP_NM) / 1000.0
+    wl = wl_nm / 1000.0
     for a in (wl, w):
         a.setflags(write=False)
     return wl, w

@@ -26,26 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from bayesbrdf.bench_exact import camera_d65_density
+
 DATA = Path(__file__).resolve().parent.parent / "bayesbrdf" / "physics" / "data"
 RANGE_NM = (380.0, 780.0)
 BAND_COUNTS = (9, 41, 81)
 METALS = {"Au": "gold", "Ag": "silver", "Al": "aluminium", "Cu": "copper"}
 DEFAULT_CAMERA = "Nikon 5100 (NPL)"
-
-
-def fine_grid() -> np.ndarray:
-    """The 1 nm integration grid, nm."""
-    return np.arange(RANGE_NM[0], RANGE_NM[1] + 0.5, 1.0)
-
-
-def camera_times_d65(camera: str) -> np.ndarray:
-    """(n_fine, 3) camera sensitivity × D65 on the 1 nm grid, clipped at 0."""
-    import colour
-
-    shape = colour.SpectralShape(RANGE_NM[0], RANGE_NM[1], 1.0)
-    cam = colour.MSDS_CAMERA_SENSITIVITIES[camera].copy().align(shape)
-    d65 = colour.SDS_ILLUMINANTS["D65"].copy().align(shape)
-    return np.clip(cam.values, 0.0, None) * d65.values[:, None]
 
 
 def hat_weights(nodes: np.ndarray, grid: np.ndarray, density: np.ndarray) -> np.ndarray:
@@ -60,8 +47,8 @@ def hat_weights(nodes: np.ndarray, grid: np.ndarray, density: np.ndarray) -> np.
 def band_table(n: int, camera: str = DEFAULT_CAMERA) -> tuple[np.ndarray, np.ndarray]:
     """Nodes (nm) and (3, n) normalised weights of ``bands:n``."""
     nodes = np.linspace(RANGE_NM[0], RANGE_NM[1], n)
-    grid = fine_grid()
-    return nodes, hat_weights(nodes, grid, camera_times_d65(camera))
+    grid, density = camera_d65_density(camera)
+    return nodes, hat_weights(nodes, grid, density)
 
 
 def effective_presets() -> dict[str, np.ndarray]:
@@ -69,7 +56,7 @@ def effective_presets() -> dict[str, np.ndarray]:
     import colour
 
     shape = colour.SpectralShape(RANGE_NM[0], RANGE_NM[1], 1.0)
-    grid = fine_grid()
+    grid = np.arange(RANGE_NM[0], RANGE_NM[1] + 0.5, 1.0)
     cmf = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape).values
     rgb = cmf @ np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB).T
     d65 = colour.SDS_ILLUMINANTS["D65"].copy().align(shape).values[:, None]
