@@ -27,9 +27,12 @@ Per setting (averaged over the seeds):
 - ``pred_error``: relative RMS error in log space of the setting's prediction at the truth
   against the exact prediction, ``sqrt(mean((log(ρ + ε) − log(ρ_exact + ε))²))`` over the
   observations the fit sees (valid cells and channels, or raw bins).
-- ``pred_error_knob``: the same against the prediction that differs from the setting in this
-  knob only: for ``phi_d``, the all-bins mean in the default (effective) spectral mode; for the
-  other knobs it equals ``pred_error`` (the exact model is their own reference).
+- ``pred_error_knob``: the error this knob's setting adds, against the prediction that
+  differs from it in this knob only: for ``phi_d``, the all-bins mean in the default
+  (effective) spectral mode; for ``spectral``, the exact model (so it equals ``pred_error``);
+  0 for ``data`` and ``mcmc``, whose settings change the information and the sampler, not the
+  model. The fronts judge prediction error by this column, since the spectral error of the
+  default mode is in every other knob's ``pred_error``.
 - ``post_error``: max over the physical parameters of ``|mean − truth| / sd``; ``covered``:
   share of them inside the 94 % HDI.
 
@@ -303,7 +306,10 @@ def _options(setting: Setting, budget: Budget, seed: int):
 
 
 def _prediction_errors(setting, spec, out, table, grid, truth, options) -> tuple[float, float]:
-    """(pred_error, pred_error_knob) at the truth over the observations the fit saw."""
+    """(pred_error, error against the all-bins φd mean) at the truth, over the fit's observations.
+
+    The second is NaN on raw bins (their φd is exact) and 0 for ``all-bins`` itself.
+    """
     from bayesbrdf.bench_exact import prediction_error, raw_reference, reduced_reference
     from bayesbrdf.plan import RawScene, ReducedScene, compile_plan
     from bayesbrdf.posterior import FitData
@@ -318,21 +324,27 @@ def _prediction_errors(setting, spec, out, table, grid, truth, options) -> tuple
         cut = np.radians(reduced.settings["theta_d_cut_deg"])
         mask = scene.channel_mask & (scene.theta_d < cut)[:, None]
         pred = compile_plan(spec, scene, eps=reduced.eps).evaluate(theta)[0]
-        err = prediction_error(pred, raw_reference(grid, sample), mask, eps=reduced.eps)
-        return err, err
+        return prediction_error(pred, raw_reference(grid, sample), mask, eps=reduced.eps), np.nan
     scene = ReducedScene(reduced, phi_mode=setting.phi_mode, K=setting.K)
     mask = FitData.from_scene(reduced, scene).mask
     pred = compile_plan(spec, scene, eps=reduced.eps).evaluate(theta)[0]
     cells = scene.cells
     ref = reduced_reference(grid, reduced)[cells[:, 0], cells[:, 1]]
     err = prediction_error(pred, ref, mask, eps=reduced.eps)
-    if setting.knob != "phi_d":
-        return err, err
     if setting.phi_mode == "all-bins":
         return err, 0.0
     exact = ReducedScene(reduced, phi_mode="all-bins")
     ref_phi = compile_plan(spec, exact, eps=reduced.eps).evaluate(theta)[0]
     return err, prediction_error(pred, ref_phi, mask, eps=reduced.eps)
+
+
+def _knob_error(knob: str, result: Mapping) -> float:
+    """The ``pred_error_knob`` of one fit: the prediction error this knob's setting adds."""
+    if knob == "phi_d":
+        return result["pred_error_phi"]
+    if knob == "spectral":
+        return result["pred_error"]
+    return 0.0  # data and mcmc settings do not change the model
 
 
 def _fit_one(setting, base_spec, budget, seed, table, grid, truth) -> dict:
@@ -351,13 +363,13 @@ def _fit_one(setting, base_spec, budget, seed, table, grid, truth) -> dict:
     worst = max(
         truth, key=lambda n: abs(summary[n]["mean"] - truth[n]) / max(summary[n]["sd"], 1e-300)
     )
-    pred_error, pred_knob = _prediction_errors(setting, spec, out, table, grid, truth, options)
+    pred_error, pred_phi = _prediction_errors(setting, spec, out, table, grid, truth, options)
     return {
         "wall_s": out.wall_s,
         "cpu_s": cpu,
         "map_s": out.map_s,
         "pred_error": pred_error,
-        "pred_error_knob": pred_knob,
+        "pred_error_phi": pred_phi,
         "post_error": post_error,
         "covered": covered,
         "worst": worst,
@@ -366,8 +378,9 @@ def _fit_one(setting, base_spec, budget, seed, table, grid, truth) -> dict:
 
 def _row(setting: Setting, results: Sequence[dict], budget: Budget, default: bool) -> dict:
     row = {"knob": setting.knob, "value": _label(setting, budget)}
-    for key in ("wall_s", "pred_error", "post_error", "covered", "pred_error_knob"):
+    for key in ("wall_s", "pred_error", "post_error", "covered"):
         row[key] = float(np.mean([r[key] for r in results]))
+    row["pred_error_knob"] = float(np.mean([_knob_error(setting.knob, r) for r in results]))
     row["cpu_s"] = float(np.mean([r["cpu_s"] for r in results]))
     row["map_s"] = float(np.mean([r["map_s"] for r in results]))
     row["seeds"] = len(results)
@@ -393,8 +406,9 @@ def fronts(
     """Whether each knob's default is on its Pareto front (DESIGN §9), per error measure.
 
     A setting dominates the default when it is faster (``time_key``: ``wall_s``, or ``cpu_s``,
-    which a loaded machine disturbs less) and strictly more accurate: lower ``pred_error`` or
-    ``post_error``, or higher ``covered``.
+    which a loaded machine disturbs less) and strictly more accurate: a lower prediction error
+    of its own (``pred_error_knob``, the key ``pred_error`` of ``dominated_by``) or
+    ``post_error``, or a higher ``covered``.
 
     Returns
     -------
@@ -409,14 +423,18 @@ def fronts(
         if d is None:
             continue
         dominated = {}
-        for key, sign in (("pred_error", 1.0), ("post_error", 1.0), ("covered", -1.0)):
+        for key, column, sign in (
+            ("pred_error", "pred_error_knob", 1.0),
+            ("post_error", "post_error", 1.0),
+            ("covered", "covered", -1.0),
+        ):
             dominated[key] = [
                 r["value"]
                 for r in sel
                 if r is not d
                 and float(r[time_key]) < float(d[time_key])
-                and sign * float(r[key]) < sign * float(d[key])
-                and np.isfinite(float(r[key]))
+                and sign * float(r[column]) < sign * float(d[column])
+                and np.isfinite(float(r[column]))
             ]
         out[knob] = {
             "default": dval,
@@ -601,7 +619,8 @@ def write_csv(path: str | os.PathLike, rows: Sequence[Mapping], config: Mapping)
         f"{m['load_average_at_start']:.2f} at start ({config['started']}), no accelerator",
         "wall_s/cpu_s/map_s: fit wall time / CPU time of all threads / MAP search, seconds; "
         "pred_error: RMS of log(rho+eps) - log(rho_exact+eps) at the truth over the fit's "
-        "observations; pred_error_knob: against the setting with only this knob exact; "
+        "observations; pred_error_knob: the error this knob adds (phi_d: vs the all-bins mean; "
+        "spectral: = pred_error; data, mcmc: 0, they do not change the model); "
         "post_error: max |mean - truth|/sd over physical parameters; covered: share in the "
         "94 % HDI; means over seeds",
     ]

@@ -725,8 +725,9 @@ def plot_render(rendering, *, path=None):
 
 # ---- accuracy against time ----------------------------------------------------------------------
 
+#: (column, axis label, scale); rows without ``pred_error_knob`` use their ``pred_error``.
 _FRONT_METRICS = (
-    ("pred_error", "prediction error (vs exact model)", "log"),
+    ("pred_error_knob", "prediction error the knob adds (vs its exact setting)", "log"),
     ("post_error", "posterior error (max |mean − truth| / sd)", "log"),
     ("covered", "share of parameters in the 94 % HDI", "linear"),
 )
@@ -752,8 +753,10 @@ def _pareto(t: np.ndarray, e: np.ndarray, *, larger_is_better: bool) -> np.ndarr
 def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, path=None):
     """Accuracy against wall time for each knob of DESIGN §9, one front per knob.
 
-    Three panels share a logarithmic time axis: the prediction error, the posterior error
-    (max over physical parameters of |mean − truth| / sd) and the HDI coverage. Each knob's
+    Three panels share a logarithmic time axis: the prediction error a knob's setting adds
+    (``pred_error_knob``; zeros, the knob's own exact setting and knobs that do not change the
+    model, are left out of the log axis), the posterior error (max over physical parameters of
+    |mean − truth| / sd) and the HDI coverage. Each knob's
     settings are joined in order of time and labelled with their value; filled markers are
     the knob's Pareto front (no faster setting is at least as accurate), hollow ones are
     dominated; a knob's default value, if given, is ringed.
@@ -761,9 +764,9 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
     Parameters
     ----------
     rows : sequence of mapping
-        Rows with ``knob``, ``value``, ``wall_s``, ``pred_error``, ``post_error``,
-        ``covered`` (strings as read by :class:`csv.DictReader` are converted; missing or
-        non-numeric values are skipped in that panel).
+        Rows with ``knob``, ``value``, ``wall_s``, ``pred_error_knob`` (or ``pred_error``),
+        ``post_error``, ``covered`` (strings as read by :class:`csv.DictReader` are converted;
+        missing or non-numeric values are skipped in that panel).
     defaults : mapping of str to str, optional
         The default value of each knob, to mark.
     path : str or os.PathLike, optional
@@ -798,7 +801,7 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
         t_all = np.array([_as_float(r["wall_s"]) for r in sel])
         values = [str(r["value"]) for r in sel]
         for ax, (key, _, _) in zip(axes, _FRONT_METRICS, strict=True):
-            e_all = np.array([_as_float(r.get(key)) for r in sel])
+            e_all = np.array([_as_float(r.get(key, r.get("pred_error"))) for r in sel])
             ok = np.isfinite(t_all) & (t_all > 0) & np.isfinite(e_all)
             if key != "covered":
                 ok &= e_all > 0
@@ -846,7 +849,9 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
         short = lo > 0 and hi / lo < 10.0  # under a decade: label every minor tick
         ax.xaxis.set_minor_formatter(plain if short else FuncFormatter(_minor))
         if scale == "log":
-            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+            y_lo, y_hi = ax.get_ylim()
+            wide = y_lo > 0 and y_hi / y_lo > 1e3  # over three decades: powers of ten only
+            ax.yaxis.set_major_locator(LogLocator(subs=(1.0,) if wide else (1.0, 2.0, 5.0)))
             ax.yaxis.set_major_formatter(plain)
             ax.yaxis.set_minor_formatter(NullFormatter())
         if key == "covered":
@@ -855,9 +860,9 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
         ax.set_ylabel(label)
         ax.set_title(f"{key} against time, one front per knob", fontsize=10)
         ax.grid(True, which="both", alpha=0.25)
-    axes[0].legend(fontsize=8, title="knob", title_fontsize=8)
-    if defaults:
-        axes[0].text(0.02, 0.02, "ringed: default", transform=axes[0].transAxes, fontsize=8)
+    title = "knob (ringed: default)" if defaults else "knob"
+    fullest = max(axes, key=lambda a: len(a.get_lines()))  # the panel with every knob
+    fullest.legend(fontsize=8, title=title, title_fontsize=8)
     return _finish(fig, path)
 
 

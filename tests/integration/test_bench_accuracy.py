@@ -117,16 +117,21 @@ def test_posterior_error_and_coverage():
 
 def test_fronts_flag_a_faster_and_more_accurate_setting():
     rows = [
-        {"knob": "k", "value": "d", "wall_s": 10.0, "pred_error": 0.1, "post_error": 2.0,
+        {"knob": "k", "value": "d", "wall_s": 10.0, "pred_error_knob": 0.1, "post_error": 2.0,
          "covered": 0.5},
-        {"knob": "k", "value": "slow", "wall_s": 20.0, "pred_error": 0.01, "post_error": 1.0,
+        {"knob": "k", "value": "slow", "wall_s": 20.0, "pred_error_knob": 0.01, "post_error": 1.0,
          "covered": 1.0},
-        {"knob": "k", "value": "fast", "wall_s": 5.0, "pred_error": 0.2, "post_error": 1.0,
+        {"knob": "k", "value": "fast", "wall_s": 5.0, "pred_error_knob": 0.2, "post_error": 1.0,
          "covered": 0.5},
     ]  # fmt: skip
     f = fronts(rows, {"k": "d"})["k"]
     assert not f["on_front"]
     assert f["dominated_by"] == {"pred_error": [], "post_error": ["fast"], "covered": []}
+    # prediction is judged by the error the knob adds, not the total (pred_error)
+    lower_total = [r | {"pred_error": 0.5} for r in rows[:1]] + [
+        rows[2] | {"post_error": 3.0, "pred_error": 0.01}
+    ]
+    assert fronts(lower_total, {"k": "d"})["k"]["on_front"]
     assert fronts(rows[:2], {"k": "d"})["k"]["on_front"]
     as_read = [{k: str(v) for k, v in r.items()} | {"cpu_s": "1"} for r in rows]  # csv strings
     assert fronts(as_read, {"k": "d"}, time_key="cpu_s")["k"]["on_front"]  # equal CPU times
@@ -164,6 +169,12 @@ def test_quick_accuracy_benchmark_produces_every_column(tmp_path, capsys):
     # bands:9 is far closer to the exact spectrum than the effective wavelengths.
     assert by["spectral", "bands:9"]["pred_error"] < 0.1 * by["spectral", "effective"]["pred_error"]
     assert by["phi_d", "K=4"]["pred_error_knob"] > 100 * by["phi_d", "tabulated"]["pred_error_knob"]
+    # The shared default run gets each knob's own error: its φd error in the φd front, the
+    # spectral error in the spectral front, and 0 where the knob does not change the model.
+    assert by["phi_d", "tabulated"]["pred_error_knob"] < 1e-4
+    effective = by["spectral", "effective"]
+    assert effective["pred_error_knob"] == effective["pred_error"] > 1e-3
+    assert all(r["pred_error_knob"] == 0.0 for r in rows if r["knob"] in ("data", "mcmc"))
     assert set(doc["fronts"]) == set(doc["fronts_cpu"]) == set(KNOBS)
     for f in (*doc["fronts"].values(), *doc["fronts_cpu"].values()):
         assert isinstance(f["on_front"], bool)
