@@ -38,6 +38,12 @@ def test_dominance_kernel_matches_numpy_and_the_dense_stencil():
     x[:, plan.parameter_names.index("alpha")] *= np.exp(rng.normal(0, 0.3, 5))
     rho = plan.evaluate(x)
     np.testing.assert_allclose(dom(rho), dom.reference(rho), rtol=1e-10)
+    # 17 walkers (not a multiple of any vector width), one of them flat: zero gradients, N = 0.
+    many = np.concatenate([x, x[:1] * np.exp(rng.normal(0, 0.05, (12, x.shape[1])))])
+    rho17 = plan.evaluate(many)
+    rho17[0] = 1.0 - dom.eps  # log(ρ + ε) = 0 exactly, so the gradients are exactly 0
+    assert np.all(np.log(rho17[0] + dom.eps) == 0.0)
+    np.testing.assert_allclose(dom(rho17), dom.reference(rho17), rtol=1e-10)
     # The sparse stencil equals the derivative test's own stencil on the full grid.
     grid = np.zeros((5, 90, 90, 3))
     grid[:, scene.cells[:, 0], scene.cells[:, 1]] = np.log(rho + dom.eps)
