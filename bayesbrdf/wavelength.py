@@ -80,6 +80,7 @@ __all__ = [
     "knee_check",
     "lobe_curves",
     "map_parameters",
+    "nesting_warnings",
     "paired_difference",
     "predicted_ratios",
     "ratio_summary",
@@ -353,6 +354,28 @@ def decide(
     if reasons:
         return "inconclusive", [*reasons, f"(ELPD alone would say {by_elpd}: {why})"]
     return by_elpd, [why]
+
+
+def nesting_warnings(
+    delta: Mapping[str, Mapping[str, float]], *, factor: float = DSE_FACTOR
+) -> list[str]:
+    """Warnings when H_free, which nests H_λ and H_0, scores clearly below either.
+
+    H_free with equal per-channel PSDs is H_λ, and with ``b_c = b λ_c / λ_G`` it is H_0, so its
+    ELPD can fall short of theirs only by the price of its extra parameters (a few units). A
+    deficit of more than ``factor`` paired standard errors means that H_free's chains have not
+    found its mode, and the comparison, whatever its verdict, is not trustworthy.
+    """
+    out = []
+    for h in ("H_lambda", "H_0"):
+        d, dse = _diff(delta, "H_free", h)
+        if d < -factor * dse:
+            out.append(
+                f"H_free nests {h} but its ELPD is lower by {-d:.0f} ({-d / max(dse, 1e-300):.1f} "
+                f"dse): H_free's chains have likely not found its mode, so the comparison is not "
+                f"reliable; fit longer (--max-steps) or from more MAP starts"
+            )
+    return out
 
 
 # ---- cells, f ranges and the knee ---------------------------------------------------------------
@@ -759,6 +782,7 @@ def wavelength_test(
         converged[h] = bool(run_info(fits[h].run)["sampling"]["converged"])
     if not all(converged.values()):
         warnings.append("not converged: " + ", ".join(h for h in HYPOTHESES if not converged[h]))
+    warnings.extend(nesting_warnings(cmp["delta"]))
     summary = {
         "source": name,
         "verdict": verdict,

@@ -24,6 +24,7 @@ from bayesbrdf.wavelength import (
     knee_check,
     lobe_curves,
     map_parameters,
+    nesting_warnings,
     paired_difference,
     predicted_ratios,
     ratio_summary,
@@ -110,6 +111,25 @@ def test_decide_uses_the_paired_dse_of_each_pair():
     assert decide(*_cmp(elpd, big), n_cells=1000)[0] == "inconclusive"  # 100 < 2·60
     small = dict(big, **{"H_lambda-H_0": 40.0})
     assert decide(*_cmp(elpd, small), n_cells=1000)[0] == "consistent"
+
+
+def test_nesting_warnings_flag_an_h_free_below_the_models_it_nests():
+    # alum-bronze at 600 steps: H_free 110 ELPD below H_lambda (dse 53.5), far above H_0.
+    delta = {
+        "H_lambda-H_0": {"delta": 1750.0, "dse": 67.7},
+        "H_free-H_lambda": {"delta": -109.8, "dse": 53.5},
+        "H_free-H_0": {"delta": 1640.2, "dse": 76.7},
+    }
+    (w,) = nesting_warnings(delta)
+    assert "nests H_lambda" in w and "110" in w and "2.1 dse" in w
+    # within 2 dse (either orientation of the pair), or ahead: no warning
+    assert nesting_warnings(delta | {"H_free-H_lambda": {"delta": -100.0, "dse": 53.5}}) == []
+    flipped = {"H_lambda-H_free": {"delta": 109.8, "dse": 53.5}, "H_0-H_free": {"delta": 5.0,
+               "dse": 1.0}, "H_lambda-H_0": {"delta": 104.8, "dse": 50.0}}  # fmt: skip
+    assert [w.split(" but")[0] for w in nesting_warnings(flipped)] == [
+        "H_free nests H_lambda",
+        "H_free nests H_0",
+    ]
 
 
 def test_decide_small_region_and_knee_make_it_inconclusive():
