@@ -364,7 +364,8 @@ def nesting_warnings(
     H_free with equal per-channel PSDs is H_λ, and with ``b_c = b λ_c / λ_G`` it is H_0, so its
     ELPD can fall short of theirs only by the price of its extra parameters (a few units). A
     deficit of more than ``factor`` paired standard errors means that H_free's chains have not
-    found its mode, and the comparison, whatever its verdict, is not trustworthy.
+    found its mode or that the LOO estimates are off (high Pareto k); either way the
+    comparison, whatever its verdict, is not trustworthy.
     """
     out = []
     for h in ("H_lambda", "H_0"):
@@ -372,8 +373,8 @@ def nesting_warnings(
         if d < -factor * dse:
             out.append(
                 f"H_free nests {h} but its ELPD is lower by {-d:.0f} ({-d / max(dse, 1e-300):.1f} "
-                f"dse): H_free's chains have likely not found its mode, so the comparison is not "
-                f"reliable; fit longer (--max-steps) or from more MAP starts"
+                f"dse): its chains missed its mode or LOO is off, so the comparison is not "
+                f"reliable; fit longer (--max-steps) and check the Pareto k"
             )
     return out
 
