@@ -357,24 +357,38 @@ def decide(
 
 
 def nesting_warnings(
-    delta: Mapping[str, Mapping[str, float]], *, factor: float = DSE_FACTOR
+    delta: Mapping[str, Mapping[str, float]],
+    n_params: Mapping[str, int],
+    *,
+    factor: float = DSE_FACTOR,
 ) -> list[str]:
     """Warnings when H_free, which nests H_λ and H_0, scores clearly below either.
 
-    H_free with equal per-channel PSDs is H_λ, and with ``b_c = b λ_c / λ_G`` it is H_0, so its
-    ELPD can fall short of theirs only by the price of its extra parameters (a few units). A
-    deficit of more than ``factor`` paired standard errors means that H_free's chains have not
-    found its mode or that the LOO estimates are off (high Pareto k); either way the
-    comparison, whatever its verdict, is not trustworthy.
+    H_free with equal per-channel PSDs is H_λ, and with ``b_c = b λ_c / λ_G`` it is H_0, so at
+    its mode its ELPD can fall short of theirs only by about the price of its extra parameters
+    (one unit of ELPD each). A deficit beyond that by more than ``factor`` paired standard
+    errors means that H_free's chains have not found its mode or that the LOO estimates are
+    off (high Pareto k); either way the comparison, whatever its verdict, is not trustworthy.
+
+    Parameters
+    ----------
+    delta : mapping
+        ``"A-B"`` -> ``{delta, dse}`` for every pair (either orientation).
+    n_params : mapping
+        Hypothesis -> number of sampled parameters.
+    factor : float
+        Margin in paired standard errors.
     """
     out = []
     for h in ("H_lambda", "H_0"):
         d, dse = _diff(delta, "H_free", h)
-        if d < -factor * dse:
+        extra = max(n_params["H_free"] - n_params[h], 0)
+        if d < -(extra + factor * dse):
             out.append(
-                f"H_free nests {h} but its ELPD is lower by {-d:.0f} ({-d / max(dse, 1e-300):.1f} "
-                f"dse): its chains missed its mode or LOO is off, so the comparison is not "
-                f"reliable; fit longer (--max-steps) and check the Pareto k"
+                f"H_free nests {h} but its ELPD is lower by {-d:.0f}, more than its {extra} extra "
+                f"parameters + {factor:g} dse ({dse:.0f}) explain: its chains missed its mode or "
+                f"LOO is off, so the comparison is not reliable; fit longer (--max-steps) and "
+                f"check the Pareto k"
             )
     return out
 
@@ -783,7 +797,8 @@ def wavelength_test(
         converged[h] = bool(run_info(fits[h].run)["sampling"]["converged"])
     if not all(converged.values()):
         warnings.append("not converged: " + ", ".join(h for h in HYPOTHESES if not converged[h]))
-    warnings.extend(nesting_warnings(cmp["delta"]))
+    n_params = {h: len(fits[h].spec.parameter_names) for h in HYPOTHESES}
+    warnings.extend(nesting_warnings(cmp["delta"], n_params))
     summary = {
         "source": name,
         "verdict": verdict,

@@ -114,19 +114,23 @@ def test_decide_uses_the_paired_dse_of_each_pair():
 
 
 def test_nesting_warnings_flag_an_h_free_below_the_models_it_nests():
-    # alum-bronze at 600 steps: H_free 110 ELPD below H_lambda (dse 53.5), far above H_0.
-    delta = {
-        "H_lambda-H_0": {"delta": 1750.0, "dse": 67.7},
-        "H_free-H_lambda": {"delta": -109.8, "dse": 53.5},
-        "H_free-H_0": {"delta": 1640.2, "dse": 76.7},
-    }
-    (w,) = nesting_warnings(delta)
-    assert "nests H_lambda" in w and "110" in w and "2.1 dse" in w
-    # within 2 dse (either orientation of the pair), or ahead: no warning
-    assert nesting_warnings(delta | {"H_free-H_lambda": {"delta": -100.0, "dse": 53.5}}) == []
-    flipped = {"H_lambda-H_free": {"delta": 109.8, "dse": 53.5}, "H_0-H_free": {"delta": 5.0,
-               "dse": 1.0}, "H_lambda-H_0": {"delta": 104.8, "dse": 50.0}}  # fmt: skip
-    assert [w.split(" but")[0] for w in nesting_warnings(flipped)] == [
+    n = {"H_lambda": 11, "H_0": 11, "H_free": 17}
+    # H_free 5 below H_lambda at dse 2.4 (metal-diffraction at 600 steps): the price of its 6
+    # extra parameters, no warning; 110 below at dse 53.5 (alum-bronze): 6 + 2 x 53.5 = 113 > 110.
+    for d, dse in ((-5.0, 2.4), (-110.0, 53.5)):
+        delta = {
+            "H_lambda-H_0": {"delta": 1750.0, "dse": 67.7},
+            "H_free-H_lambda": {"delta": d, "dse": dse},
+            "H_free-H_0": {"delta": 1640.2, "dse": 76.7},
+        }
+        assert nesting_warnings(delta, n) == []
+    delta["H_free-H_lambda"] = {"delta": -120.0, "dse": 53.5}
+    (w,) = nesting_warnings(delta, n)
+    assert "nests H_lambda" in w and "lower by 120" in w and "6 extra" in w
+    # either orientation of a pair
+    flipped = {"H_lambda-H_free": {"delta": 120.0, "dse": 53.5}, "H_0-H_free": {"delta": 9.0,
+               "dse": 1.0}, "H_lambda-H_0": {"delta": 111.0, "dse": 50.0}}  # fmt: skip
+    assert [w.split(" but")[0] for w in nesting_warnings(flipped, n)] == [
         "H_free nests H_lambda",
         "H_free nests H_0",
     ]
