@@ -378,6 +378,11 @@ def nesting_warnings(
         Hypothesis -> number of sampled parameters.
     factor : float
         Margin in paired standard errors.
+
+    Returns
+    -------
+    list of str
+        One warning per nested hypothesis that H_free falls short of; empty when none.
     """
     out = []
     for h in ("H_lambda", "H_0"):
