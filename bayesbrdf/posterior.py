@@ -230,10 +230,10 @@ def _dominance_kernel():
                     k = r * n_w
                     for w in range(n_w):
                         gh, gd = g_h[w], g_d[w]
-                        den2 = gh * gh + gd * gd
-                        pos = den2 > 0.0
-                        den = np.sqrt(den2 if pos else 1.0) * tn
-                        big_n = min(1.0, max(-1.0, (gh * th + gd * td) / den if pos else 0.0))
+                        den = np.sqrt(gh * gh + gd * gd) * tn
+                        pos = den > 0.0  # N = 0 where the gradient (or t) vanishes
+                        big_n = (gh * th + gd * td) / (den if pos else 1.0)
+                        big_n = min(1.0, max(-1.0, big_n if pos else 0.0))
                         z[k + w] = b * big_n - a
                 size = m * n_w
                 for k in range(size):
