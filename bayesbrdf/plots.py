@@ -756,10 +756,10 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
     Three panels share a logarithmic time axis: the prediction error a knob's setting adds
     (``pred_error_knob``; zeros, the knob's own exact setting and knobs that do not change the
     model, are left out of the log axis), the posterior error (max over physical parameters of
-    |mean − truth| / sd) and the HDI coverage. Each knob's
-    settings are joined in order of time and labelled with their value; filled markers are
-    the knob's Pareto front (no faster setting is at least as accurate), hollow ones are
-    dominated; a knob's default value, if given, is ringed.
+    |mean − truth| / sd) and the HDI coverage. Each knob's settings are joined in order of time
+    and labelled with their value; filled markers are the knob's Pareto front (no faster
+    setting is at least as accurate), hollow ones are dominated; a knob's default value, if
+    given, is ringed.
 
     Parameters
     ----------
@@ -801,7 +801,10 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
         t_all = np.array([_as_float(r["wall_s"]) for r in sel])
         values = [str(r["value"]) for r in sel]
         for ax, (key, _, _) in zip(axes, _FRONT_METRICS, strict=True):
-            e_all = np.array([_as_float(r.get(key, r.get("pred_error"))) for r in sel])
+            if key == "pred_error_knob":  # rows written before that column existed
+                e_all = np.array([_as_float(r.get(key, r.get("pred_error"))) for r in sel])
+            else:
+                e_all = np.array([_as_float(r.get(key)) for r in sel])
             ok = np.isfinite(t_all) & (t_all > 0) & np.isfinite(e_all)
             if key != "covered":
                 ok &= e_all > 0
