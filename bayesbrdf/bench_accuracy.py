@@ -308,7 +308,8 @@ def _options(setting: Setting, budget: Budget, seed: int):
 def _prediction_errors(setting, spec, out, table, grid, truth, options) -> tuple[float, float]:
     """(pred_error, error against the all-bins φd mean) at the truth, over the fit's observations.
 
-    The second is NaN on raw bins (their φd is exact) and 0 for ``all-bins`` itself.
+    The second is what the ``phi_d`` front uses; it is NaN where no ``phi_d`` setting can share
+    the configuration (raw bins, other spectral modes) and 0 for ``all-bins`` itself.
     """
     from bayesbrdf.bench_exact import prediction_error, raw_reference, reduced_reference
     from bayesbrdf.plan import RawScene, ReducedScene, compile_plan
@@ -333,6 +334,8 @@ def _prediction_errors(setting, spec, out, table, grid, truth, options) -> tuple
     err = prediction_error(pred, ref, mask, eps=reduced.eps)
     if setting.phi_mode == "all-bins":
         return err, 0.0
+    if setting.spectral != DEFAULTS["spectral"] or setting.centroids:
+        return err, np.nan
     exact = ReducedScene(reduced, phi_mode="all-bins")
     ref_phi = compile_plan(spec, exact, eps=reduced.eps).evaluate(theta)[0]
     return err, prediction_error(pred, ref_phi, mask, eps=reduced.eps)
