@@ -206,7 +206,13 @@ def fit_table(
     if starts:
         candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
     t_map = time.perf_counter()
-    best = find_map(post_map, candidates, bounds=bounds, n_starts=options.n_map_starts)
+    # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal channel
+    # by channel: an optimum can lack one channel's lobe, and restarts of all ~17 parameters
+    # at once rarely land near the mode; block restarts, one channel at a time, escape it.
+    blocks = _channel_blocks(names) if spec.diffraction == "diffraction-free" else ()
+    best = find_map(
+        post_map, candidates, bounds=bounds, n_starts=options.n_map_starts, blocks=blocks
+    )
     map_s = time.perf_counter() - t_map
     walkers = options.walkers
     if walkers is None or walkers == 0:
@@ -289,6 +295,11 @@ def _raw_scene(table: BRDFTable, reduced: Reduced, options: FitOptions):
     y = np.where(mask, np.log(np.where(mask, scene.values, 0.0) + reduced.eps), 0.0)
     data = FitData(y=y, s2_noise=np.zeros_like(y), mask=mask)
     return scene, data, (sample.index[:, 0], sample.index[:, 1])
+
+
+def _channel_blocks(names: Sequence[str]) -> list[np.ndarray]:
+    """Indices of each channel's parameters (names ending ``_R``, ``_G``, ``_B``)."""
+    return [np.array([i for i, n in enumerate(names) if n.endswith(f"_{c}")]) for c in CHANNELS]
 
 
 def _start_candidates(

@@ -5,7 +5,7 @@ Everything here works in sampler coordinates ``z`` on a vectorised log posterior
 perturbations of a gradient or Hessian in one call.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +31,8 @@ class MapResult:
         (M,) their log posteriors.
     n_evaluations : int
         Number of log-posterior rows evaluated.
+    n_block_moves : int
+        Block restarts kept (:func:`find_map`'s ``blocks``).
     """
 
     z: np.ndarray
@@ -38,6 +40,7 @@ class MapResult:
     optima: np.ndarray
     optima_log_post: np.ndarray
     n_evaluations: int
+    n_block_moves: int = 0
 
 
 def _gradient(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray]:
@@ -76,6 +79,8 @@ def find_map(
     n_starts: int = 4,
     maxiter: int = 150,
     newton_steps: int = 8,
+    blocks: Sequence[np.ndarray] = (),
+    max_passes: int = 4,
 ) -> MapResult:
     """Maximise the log posterior from the best few of many candidate points.
 
@@ -84,8 +89,7 @@ def find_map(
     log_post : callable
         Vectorised log posterior in sampler coordinates.
     candidates : numpy.ndarray
-        (C, P) candidate points (e.g. prior draws); the ``n_starts`` best, at least a few
-        prior widths apart, start L-BFGS-B runs.
+        (C, P) candidate points (e.g. prior draws); the ``n_starts`` best start L-BFGS-B runs.
     bounds : numpy.ndarray
         (P, 2) bounds of the support in sampler coordinates (may be infinite).
     n_starts : int
@@ -96,21 +100,27 @@ def find_map(
         Newton iterations (finite-difference Hessian, backtracking) that polish the best
         optimum: posteriors of thousands of cells are narrow and ill-conditioned, where
         L-BFGS-B crawls and Newton converges in a few steps.
+    blocks : sequence of numpy.ndarray
+        Index groups of parameters (e.g. one channel's) for block restarts: from the best
+        optimum, each block in turn is replaced by its values in the candidate that scores
+        best with them, optimised alone, then polished with the rest by Newton; the move is
+        kept when it gains more than P (a gain within the posterior's typical depth, ~P/2,
+        is no new mode). Passes over the blocks repeat, up to ``max_passes``, while a move
+        is kept. This escapes optima that lack one block's feature (e.g. one channel's
+        lobe), where restarts of every parameter at once rarely land near the mode.
+    max_passes : int
+        Cap on the passes of block restarts.
 
     Returns
     -------
     MapResult
     """
-    from scipy.optimize import minimize
-
     values = log_post(candidates)
     n_eval = len(candidates)
     finite = np.isfinite(values)
     if not finite.any():
         raise RuntimeError("no candidate start has a finite log posterior")
-    order = np.argsort(-np.where(finite, values, -np.inf))
-    order = order[: max(n_starts, 1) * 4]
-    chosen = order[:n_starts]
+    chosen = np.argsort(-np.where(finite, values, -np.inf))[:n_starts]
 
     lo, hi = bounds[:, 0], bounds[:, 1]
     width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
@@ -120,32 +130,34 @@ def find_map(
 
     optima, opt_vals = [], []
     for c in chosen:
-        counter = {"n": 0}
-
-        def fun(z, counter=counter):
-            v, g = _gradient(log_post, z, h)
-            counter["n"] += 2 * z.size + 1
-            if not np.isfinite(v):
-                return 1e300, np.zeros_like(z)
-            return -v, -np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
-
-        z0 = np.clip(candidates[c], inner[:, 0], inner[:, 1])
-        res = minimize(
-            fun,
-            z0,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=[tuple(b) for b in inner],
-            options={"maxiter": maxiter},
-        )
-        n_eval += counter["n"]
-        optima.append(res.x)
-        opt_vals.append(-res.fun)
+        x, v, n = _lbfgs(log_post, candidates[c], inner, h, maxiter)
+        n_eval += n
+        optima.append(x)
+        opt_vals.append(v)
     optima = np.asarray(optima)
     opt_vals = np.asarray(opt_vals)
     top = int(np.argmax(opt_vals))
     optima[top], opt_vals[top], n_newton = _newton(log_post, optima[top], inner, h, newton_steps)
     n_eval += n_newton
+    n_moves = 0
+    if len(blocks):
+        z, f, n_moves, n = _block_restarts(
+            log_post,
+            optima[top],
+            opt_vals[top],
+            candidates,
+            blocks,
+            inner,
+            h,
+            maxiter=maxiter,
+            max_passes=max_passes,
+        )
+        n_eval += n
+        if n_moves:
+            z, f, n = _newton(log_post, z, inner, h, newton_steps)
+            n_eval += n
+            optima = np.vstack([z[None], optima])
+            opt_vals = np.concatenate([[f], opt_vals])
     best = np.argsort(-opt_vals)
     return MapResult(
         z=optima[best[0]],
@@ -153,7 +165,86 @@ def find_map(
         optima=optima[best],
         optima_log_post=opt_vals[best],
         n_evaluations=n_eval,
+        n_block_moves=n_moves,
     )
+
+
+def _lbfgs(
+    log_post: LogPost,
+    z0: np.ndarray,
+    inner: np.ndarray,
+    h: np.ndarray,
+    maxiter: int,
+    block: np.ndarray | None = None,
+) -> tuple[np.ndarray, float, int]:
+    """L-BFGS-B ascent from ``z0`` inside ``inner`` (of ``block`` only, the rest held).
+
+    Returns (z, value, evaluations).
+    """
+    from scipy.optimize import minimize
+
+    idx = np.arange(z0.size) if block is None else np.asarray(block)
+    base = np.clip(z0, inner[:, 0], inner[:, 1])
+    counter = {"n": 0}
+
+    def sub(xb: np.ndarray) -> np.ndarray:
+        rows = np.repeat(base[None], xb.shape[0], axis=0)
+        rows[:, idx] = xb
+        return log_post(rows)
+
+    def fun(xb: np.ndarray) -> tuple[float, np.ndarray]:
+        v, g = _gradient(sub, xb, h[idx])
+        counter["n"] += 2 * xb.size + 1
+        if not np.isfinite(v):
+            return 1e300, np.zeros_like(xb)
+        return -v, -np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
+
+    res = minimize(
+        fun,
+        base[idx],
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[tuple(b) for b in inner[idx]],
+        options={"maxiter": maxiter},
+    )
+    z = base.copy()
+    z[idx] = res.x
+    return z, float(-res.fun), counter["n"]
+
+
+def _block_restarts(
+    log_post: LogPost,
+    z: np.ndarray,
+    f: float,
+    candidates: np.ndarray,
+    blocks: Sequence[np.ndarray],
+    inner: np.ndarray,
+    h: np.ndarray,
+    *,
+    maxiter: int,
+    max_passes: int,
+) -> tuple[np.ndarray, float, int, int]:
+    """The block restarts of :func:`find_map`; returns (z, value, moves kept, evaluations)."""
+    min_gain = float(z.size)
+    n_moves = n_eval = 0
+    for _ in range(max_passes):
+        moved = False
+        for block in blocks:
+            rows = np.repeat(z[None], len(candidates), axis=0)
+            rows[:, block] = candidates[:, block]
+            values = log_post(rows)
+            n_eval += len(rows)
+            if not np.isfinite(values).any():
+                continue
+            x, _, n = _lbfgs(log_post, rows[int(np.nanargmax(values))], inner, h, maxiter, block)
+            x, v, n_newton = _newton(log_post, x, inner, h, 4)
+            n_eval += n + n_newton
+            if v > f + min_gain:
+                z, f, moved = x, v, True
+                n_moves += 1
+        if not moved:
+            break
+    return z, f, n_moves, n_eval
 
 
 def _newton(

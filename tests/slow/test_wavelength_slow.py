@@ -3,8 +3,8 @@
 Four presets with known truth, each at two noise levels, with default (full-convergence)
 fits: three per case, 24 in all, hours on a 2-core machine. At the preset's own noise the
 verdict must be the true one; at the high noise it may fall to ``inconclusive`` but never to a
-wrong definite verdict. H_free's 94 % HDIs of b_R/b_G and b_B/b_G must contain the generating
-ratios. Each case writes its row of results/wavelength_synthetic.csv.
+wrong definite verdict. Where there is a lobe, H_free must converge and its 94 % HDIs of
+b_R/b_G and b_B/b_G must contain the generating ratios. Each case writes its row of results/wavelength_synthetic.csv.
 """
 
 import csv
@@ -103,6 +103,9 @@ def test_verdict_on_preset(preset, noise):
     else:
         assert s["verdict"] in (expected, "inconclusive"), s["reasons"]
     if truth is not None:
+        # A non-converged H_free can contain the truth only by being wide (seed 5 before
+        # find_map's block restarts: [0.02, 10.5] for a true 2).
+        assert s["converged"]["H_free"], s["converged"]
         for i, key in enumerate(("b_R/b_G", "b_B/b_G")):
             r = s["ratios"][key]
             assert r["hdi_low"] <= truth[i] <= r["hdi_high"], (key, r, truth[i])
