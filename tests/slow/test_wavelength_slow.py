@@ -4,7 +4,8 @@ Four presets with known truth, each at two noise levels, with default (full-conv
 fits: three per case, 24 in all, hours on a 2-core machine. At the preset's own noise the
 verdict must be the true one; at the high noise it may fall to ``inconclusive`` but never to a
 wrong definite verdict. Where there is a lobe, H_free must converge and its 94 % HDIs of
-b_R/b_G and b_B/b_G must contain the generating ratios. Each case writes its row of results/wavelength_synthetic.csv.
+b_R/b_G and b_B/b_G must contain the generating ratios. Each case writes its row of
+results/wavelength_synthetic.csv.
 """
 
 import csv
