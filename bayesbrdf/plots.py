@@ -258,6 +258,15 @@ def _new_figure(width: float, height: float, *, dpi: int = 100, layout: str | No
     return Figure(figsize=(width, height), dpi=dpi, layout=layout)
 
 
+def _label_1_2_5(axis) -> None:
+    """Label a log axis at 1, 2 and 5 times powers of ten in plain numbers; no minor labels."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def _finish(fig, path):
     if path is not None:
         _save(fig, path)
@@ -885,8 +894,6 @@ def plot_likelihood_bench(result, *, path=None):
     matplotlib.figure.Figure
         One panel of horizontal bars.
     """
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
-
     wl = result.get("workload", {})
     k = wl.get("K", "?")
     bars = [
@@ -913,9 +920,7 @@ def plot_likelihood_bench(result, *, path=None):
         )
     ax.set_yticks(y, labels)
     ax.set_xscale("log")
-    ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    _label_1_2_5(ax.xaxis)
     ax.set_xlim(min(values) / 3.0, max(values) * 2.0)
     ax.set_xlabel("ns per point (one model + Gaussian log-likelihood call / walkers × cells × 3)")
     m = result.get("machine", {})
@@ -984,6 +989,7 @@ def plot_wavelength(figures, *, path=None):
             ax.set_ylim(max(float(pts.min()) * 0.5, 1e-4), top * 2.0)
             ax.set_ylabel("ρ̄ (1/sr, φd mean)")
             ax.grid(True, which="major", alpha=0.25)
+            _label_1_2_5(ax.xaxis)  # a short span's minor labels (2×10⁻¹, 3×10⁻¹…) overlap
         ax_f.set_xlim(d.f_grid[0], d.f_grid[-1])
         ax_f.set_xlabel("f = 2 sin θh cos θd / λ_c  (1/µm)")
         ax_x.set_xlabel("x = 2 sin θh cos θd  (1)")

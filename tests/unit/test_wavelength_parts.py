@@ -444,3 +444,44 @@ def test_plot_wavelength_writes_two_panels_per_source(tmp_path):
     assert all(ax.get_xscale() == "log" and ax.get_yscale() == "log" for ax in axes)
     assert "f = " in axes[0].get_xlabel() and "x = " in axes[1].get_xlabel()
     assert out.stat().st_size > 10_000 and [p.name for p in tmp_path.iterdir()] == ["w.png"]
+
+
+def test_plot_wavelength_tick_labels_of_a_short_span_do_not_overlap():
+    """Around a decade, matplotlib labels minor ticks (2×10⁻¹, 3×10⁻¹…): they collided."""
+    from bayesbrdf.plots import plot_wavelength
+    from bayesbrdf.wavelength import FigureData
+
+    lam = np.array(DEFAULT_WAVELENGTHS)
+    xs = [np.geomspace(0.15, 2.0, 40) for _ in range(3)]
+    f_grid = np.geomspace(0.15 / lam[0], 2.0 / lam[2], 30)
+    lobe = 1.0 / (1.0 + f_grid**2)
+    data = FigureData(
+        name="short",
+        verdict="inconclusive",
+        x=xs,
+        f=[xs[c] / lam[c] for c in range(3)],
+        rho=[1.0 / (1.0 + (xs[c] / lam[c]) ** 2) for c in range(3)],
+        wavelengths=lam,
+        f_grid=f_grid,
+        lobe_mean=np.tile(lobe, (3, 1)),
+        lobe_low=np.tile(0.9 * lobe, (3, 1)),
+        lobe_high=np.tile(1.1 * lobe, (3, 1)),
+        floor=np.full(3, np.nan),
+        n_cells=40,
+    )
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = plot_wavelength([data])
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    for ax in fig.get_axes():
+        lo, hi = ax.get_xlim()
+        boxes = sorted(
+            (t.get_window_extent(renderer) for t in ax.get_xticklabels(minor=False)
+             + ax.get_xticklabels(minor=True)
+             if t.get_text() and lo <= t.get_position()[0] <= hi),
+            key=lambda b: b.x0,
+        )  # fmt: skip
+        assert len(boxes) >= 2, ax.get_xlabel()  # a reader can still read the scale
+        for a, b in zip(boxes, boxes[1:], strict=False):
+            assert a.x1 <= b.x0, (ax.get_xlabel(), a, b)
