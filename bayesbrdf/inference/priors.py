@@ -315,12 +315,15 @@ class Prior:
             out[ok] = -math.log(p["high"] - p["low"])
         elif self.kind == "loguniform":
             out[ok] = -np.log(xv) - math.log(math.log(p["high"] / p["low"]))
-        elif self.kind in ("normal", "truncnormal"):
-            lp = -0.5 * ((xv - p["mu"]) / p["sigma"]) ** 2 - math.log(p["sigma"]) - _LOG_SQRT_2PI
-            out[ok] = lp - (self._log_mass() if self.kind == "truncnormal" else 0.0)
-        elif self.kind == "halfnormal":
-            lp = -0.5 * (xv / p["sigma"]) ** 2 - math.log(p["sigma"]) - _LOG_SQRT_2PI
-            out[ok] = lp + math.log(2.0)
+        elif self.kind in ("normal", "truncnormal", "halfnormal"):
+            # Optimisers probe values so far out (e.g. exp(800) from a log coordinate) that
+            # the square overflows: the log density is then -inf, which is right.
+            with np.errstate(over="ignore"):
+                lp = -0.5 * ((xv - p.get("mu", 0.0)) / p["sigma"]) ** 2
+            lp = lp - math.log(p["sigma"]) - _LOG_SQRT_2PI
+            if self.kind == "truncnormal":
+                lp = lp - self._log_mass()
+            out[ok] = lp + (math.log(2.0) if self.kind == "halfnormal" else 0.0)
         elif self.kind == "exponential":
             out[ok] = -math.log(p["mu"]) - (xv - p["low"]) / p["mu"]
         return out

@@ -123,7 +123,7 @@ def test_log_prior_is_prior_plus_log_jacobian():
 def test_log_prior_is_minus_inf_outside_the_support_and_never_nan():
     ps = default_priors(["alpha", "kd_R", "sigma0", "nu", "psd_c"])
     z = ps.to_unconstrained(np.array([0.1, 0.5, 0.05, 4.0, 2.0]))
-    bad = np.tile(z, (9, 1))
+    bad = np.tile(z, (10, 1))
     bad[0, 0] = math.log(2.0)  # alpha > 1
     bad[1, 1] = -0.1  # kd < 0
     bad[2, 1] = 1.1  # kd > 1
@@ -133,8 +133,9 @@ def test_log_prior_is_minus_inf_outside_the_support_and_never_nan():
     bad[6, 2] = 800.0  # exp overflows
     bad[7, 4] = 0.01  # psd_c below 0.05
     bad[8, :] = np.nan
+    bad[9, 2] = 400.0  # exp is finite, its square overflows (no warning: -inf is right)
     lp = ps.log_prior(bad)
-    assert lp.shape == (9,)
+    assert lp.shape == (10,)
     assert np.all(lp == -np.inf)
     assert np.isfinite(ps.log_prior(z[None, :])).all()
 
