@@ -54,6 +54,9 @@ class FitOptions:
         K for ``phi_mode="quadrature"``.
     n_candidates, n_map_starts : int
         Prior draws screened for MAP starts, and local optimisations run.
+    n_map_starts_free : int
+        Local optimisations for per-channel lobes (``diffraction-free``), which also get
+        block restarts (see :func:`fit_table`).
     backend : str or None
         HDF5 file of the chains (resumable).
     resume : bool
@@ -86,6 +89,7 @@ class FitOptions:
     phi_samples: int = 4
     n_candidates: int = 2000
     n_map_starts: int = 4
+    n_map_starts_free: int = 16
     backend: str | None = None
     resume: bool = False
     progress: bool = False
@@ -103,6 +107,7 @@ QUICK = {
     "chunk": 100,
     "n_candidates": 300,
     "n_map_starts": 2,
+    "n_map_starts_free": 2,
 }
 
 
@@ -207,11 +212,16 @@ def fit_table(
         candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
     t_map = time.perf_counter()
     # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal channel
-    # by channel: an optimum can lack one channel's lobe, and restarts of all ~17 parameters
-    # at once rarely land near the mode; block restarts, one channel at a time, escape it.
-    blocks = _channel_blocks(names) if spec.diffraction == "diffraction-free" else ()
+    # by channel: an optimum can lack one channel's lobe. On wavelength-inconsistent at noise
+    # 0.1, seeds 0-6, 4 starts reach the mode for 3 seeds, 4 starts with block restarts (one
+    # channel at a time) for 5, 16 starts for 4, 16 with block restarts for all 7.
+    free = spec.diffraction == "diffraction-free"
     best = find_map(
-        post_map, candidates, bounds=bounds, n_starts=options.n_map_starts, blocks=blocks
+        post_map,
+        candidates,
+        bounds=bounds,
+        n_starts=options.n_map_starts_free if free else options.n_map_starts,
+        blocks=_channel_blocks(names) if free else (),
     )
     map_s = time.perf_counter() - t_map
     walkers = options.walkers

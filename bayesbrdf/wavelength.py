@@ -37,7 +37,11 @@ earlier ones, mapped into its own parameters, as extra MAP candidates (H_free co
 H_λ and H_0 exactly in effective mode; H_0's G channel equals H_λ's). A hypothesis therefore
 never loses by a bad local optimum that another hypothesis has already escaped. (The seeds
 compete with the prior draws for the ``n_map_starts`` local optimisations: a seed is optimised
-only if it is among the best candidates.)
+only if it is among the best candidates.) H_free's per-channel lobes make its posterior
+multi-modal channel by channel, where H_λ's and H_0's MAPs can be no help (on
+wavelength-inconsistent both have no lobe at all): :func:`~bayesbrdf.fit.fit_table` gives it
+``n_map_starts_free`` local optimisations (16; 2 in quick mode) and block restarts, one
+channel's parameters at a time.
 """
 
 import math

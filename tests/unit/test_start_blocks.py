@@ -47,3 +47,49 @@ def test_block_restarts_leave_a_found_mode_alone(candidates):
     assert best.n_block_moves == 0
     np.testing.assert_array_equal(best.z, plain.z)
     assert best.log_post == plain.log_post
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize(
+    ("model", "starts", "blocks"),
+    [
+        ("lambert+ggx+diffraction", 3, []),
+        (
+            "lambert+ggx+diffraction-free",
+            7,
+            [
+                [f"{p}_{c}" for p in ("kd", "F0", "psd_A", "psd_b", "psd_c")]
+                for c in ("R", "G", "B")
+            ],
+        ),
+    ],
+)
+def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
+    model, starts, blocks, monkeypatch
+):
+    """The MAP search fit_table asks for (find_map stopped before it runs)."""
+    import bayesbrdf.inference.start as start
+    from bayesbrdf.fit import FitOptions, fit_table
+    from bayesbrdf.io.sources import open_source
+    from bayesbrdf.model import ModelSpec
+    from bayesbrdf.plan import ReducedScene, compile_plan
+    from bayesbrdf.reduce import reduce_table
+
+    seen = {}
+
+    def spy(log_post, candidates, *, bounds, n_starts, blocks=()):
+        seen.update(n_starts=n_starts, blocks=[list(b) for b in blocks])
+        raise _Stop
+
+    monkeypatch.setattr(start, "find_map", spy)
+    table = open_source("synthetic:wavelength-inconsistent")
+    spec = ModelSpec.parse(model)
+    with pytest.raises(_Stop):
+        fit_table(table, spec, FitOptions(n_candidates=20, n_map_starts=3, n_map_starts_free=7))
+    assert seen["n_starts"] == starts
+    reduced = reduce_table(table)  # the sampled names, in the sampler's order
+    names = compile_plan(spec, ReducedScene(reduced), eps=reduced.eps).parameter_names
+    assert [sorted(names[i] for i in b) for b in seen["blocks"]] == [sorted(b) for b in blocks]
