@@ -308,8 +308,12 @@ def _raw_scene(table: BRDFTable, reduced: Reduced, options: FitOptions):
 
 
 def _channel_blocks(names: Sequence[str]) -> list[np.ndarray]:
-    """Indices of each channel's parameters (names ending ``_R``, ``_G``, ``_B``)."""
-    return [np.array([i for i, n in enumerate(names) if n.endswith(f"_{c}")]) for c in CHANNELS]
+    """Indices of each channel's parameters (``kd_R``, ``psd_b_R``…; not ``lambda_R_over_G``)."""
+    blocks = [
+        np.array([i for i, n in enumerate(names) if n.endswith(f"_{c}") and "_over_" not in n])
+        for c in CHANNELS
+    ]
+    return [b for b in blocks if b.size]
 
 
 def _start_candidates(

@@ -316,7 +316,7 @@ class Prior:
         elif self.kind == "loguniform":
             out[ok] = -np.log(xv) - math.log(math.log(p["high"] / p["low"]))
         elif self.kind in ("normal", "truncnormal", "halfnormal"):
-            # Optimisers probe values so far out (e.g. exp(800) from a log coordinate) that
+            # Optimisers probe values so far out (e.g. exp(400) from a log coordinate) that
             # the square overflows: the log density is then -inf, which is right.
             with np.errstate(over="ignore"):
                 lp = -0.5 * ((xv - p.get("mu", 0.0)) / p["sigma"]) ** 2

@@ -93,3 +93,13 @@ def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
     reduced = reduce_table(table)  # the sampled names, in the sampler's order
     names = compile_plan(spec, ReducedScene(reduced), eps=reduced.eps).parameter_names
     assert [sorted(names[i] for i in b) for b in seen["blocks"]] == [sorted(b) for b in blocks]
+
+
+def test_channel_blocks_leave_out_wavelength_ratios_and_empty_channels():
+    from bayesbrdf.fit import _channel_blocks
+
+    names = ("kd_R", "kd_G", "alpha", "psd_b_R", "lambda_R_over_G", "psd_b_G", "sigma0")
+    assert [[names[i] for i in b] for b in _channel_blocks(names)] == [
+        ["kd_R", "psd_b_R"],
+        ["kd_G", "psd_b_G"],
+    ]
