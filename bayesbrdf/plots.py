@@ -258,11 +258,11 @@ def _new_figure(width: float, height: float, *, dpi: int = 100, layout: str | No
     return Figure(figsize=(width, height), dpi=dpi, layout=layout)
 
 
-def _label_1_2_5(axis) -> None:
-    """Label a log axis at 1, 2 and 5 times powers of ten in plain numbers; no minor labels."""
+def _label_1_2_5(axis, subs: tuple[float, ...] = (1.0, 2.0, 5.0)) -> None:
+    """Label a log axis at ``subs`` (1, 2, 5) × 10^k in plain numbers; no minor labels."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    axis.set_major_locator(LogLocator(subs=subs))
     axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     axis.set_minor_formatter(NullFormatter())
 
@@ -791,7 +791,7 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
     ValueError
         For no rows, or rows without ``knob``, ``value`` or ``wall_s``.
     """
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    from matplotlib.ticker import FuncFormatter
 
     rows = [dict(r) for r in rows]
     if not rows:
@@ -863,9 +863,7 @@ def plot_accuracy_fronts(rows, *, defaults: Mapping[str, str] | None = None, pat
         if scale == "log":
             y_lo, y_hi = ax.get_ylim()
             wide = y_lo > 0 and y_hi / y_lo > 1e3  # over three decades: powers of ten only
-            ax.yaxis.set_major_locator(LogLocator(subs=(1.0,) if wide else (1.0, 2.0, 5.0)))
-            ax.yaxis.set_major_formatter(plain)
-            ax.yaxis.set_minor_formatter(NullFormatter())
+            _label_1_2_5(ax.yaxis, subs=(1.0,) if wide else (1.0, 2.0, 5.0))
         if key == "covered":
             ax.set_ylim(-0.03, 1.03)
         ax.set_xlabel("wall time (s, log scale)")
