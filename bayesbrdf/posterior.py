@@ -17,7 +17,6 @@ q answer one question on one scale. π comes from the same data, so the term use
 twice; it is kept out of the pointwise log-likelihood that LOO sees.
 """
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,8 +165,10 @@ class DominanceTerm:
 
     def from_log_rho(self, log_rho_t: np.ndarray) -> np.ndarray:
         """The term per walker from ``log(ρ̄ + ε)`` laid out (points · channels, W), C order."""
+        from bayesbrdf.dominance_kernel import dominance_sum
+
         dh, dd = self._d_h, self._d_d
-        return _dominance_kernel()(
+        return dominance_sum(
             np.ascontiguousarray(log_rho_t),
             dh.indptr, dh.indices, dh.data,
             dd.indptr, dd.indices, dd.data,
@@ -179,80 +180,6 @@ class DominanceTerm:
     def reference(self, rho: np.ndarray) -> np.ndarray:
         """The term per walker in plain numpy (the oracle of the compiled kernel)."""
         return self._log_agreement(rho).sum(axis=0)
-
-
-@functools.cache
-def _dominance_kernel():
-    """Compile (once per process; cached on disk by numba) the fused dominance-term kernel.
-
-    Pairs are split into blocks that run in parallel, each accumulating its own partial sums.
-    Within a block, pairs go in groups of 32: for each pair the stencil rows are read as
-    contiguous rows of walkers and the exponent of q is written to a buffer; then ``exp``, q
-    and the agreement, and ``log`` each run as one long loop over the group's pairs × walkers,
-    because LLVM vectorises a loop with one transcendental but not one with two (as in
-    :mod:`bayesbrdf.kernels`, whose vectorisable exp and log these are). ``fastmath``
-    reassociates the sums (differences from the numpy form are ~1e-15 relative).
-    """
-    import numba
-
-    from bayesbrdf.kernels import exp_, log_
-
-    group = 32
-
-    @numba.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-    def kernel(log_rho_t, hp, hi, hv, dp, di, dv, t_h, t_d, t_norm, prior, n_s, inv2s2, pi_min):
-        n_w, n = log_rho_t.shape[1], prior.shape[0]
-        n_blocks = 8
-        partial = np.zeros((n_blocks, n_w))
-        for blk in numba.prange(n_blocks):
-            g_h = np.empty(n_w)
-            g_d = np.empty(n_w)
-            z = np.empty(group * n_w)
-            acc = partial[blk]
-            stop = (blk + 1) * n // n_blocks
-            for start in range(blk * n // n_blocks, stop, group):
-                m = min(group, stop - start)
-                for r in range(m):  # the exponent of q = 1 / (1 + exp(b N − a)), per walker
-                    i = start + r
-                    g_h[:] = 0.0
-                    g_d[:] = 0.0
-                    for j in range(hp[i], hp[i + 1]):
-                        v, row = hv[j], log_rho_t[hi[j]]
-                        for w in range(n_w):
-                            g_h[w] += v * row[w]
-                    for j in range(dp[i], dp[i + 1]):
-                        v, row = dv[j], log_rho_t[di[j]]
-                        for w in range(n_w):
-                            g_d[w] += v * row[w]
-                    a = n_s[i] * n_s[i] * inv2s2[i]
-                    b = 2.0 * n_s[i] * inv2s2[i]
-                    th, td, tn = t_h[i], t_d[i], t_norm[i]
-                    k = r * n_w
-                    for w in range(n_w):
-                        gh, gd = g_h[w], g_d[w]
-                        den = np.sqrt(gh * gh + gd * gd) * tn
-                        pos = den > 0.0  # N = 0 where the gradient (or t) vanishes
-                        big_n = (gh * th + gd * td) / (den if pos else 1.0)
-                        big_n = min(1.0, max(-1.0, big_n if pos else 0.0))
-                        z[k + w] = b * big_n - a
-                size = m * n_w
-                for k in range(size):
-                    z[k] = exp_(z[k])
-                for r in range(m):
-                    p = prior[start + r]
-                    k = r * n_w
-                    for w in range(n_w):
-                        q = min(1.0 - pi_min, max(pi_min, 1.0 / (1.0 + z[k + w])))
-                        z[k + w] = p * q + (1.0 - p) * (1.0 - q)
-                for k in range(size):
-                    z[k] = log_(z[k])
-                for r in range(m):
-                    k = r * n_w
-                    for w in range(n_w):
-                        acc[w] += z[k + w]
-        return partial.sum(axis=0)
-
-    return kernel
 
 
 class LogPosterior:

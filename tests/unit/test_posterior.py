@@ -53,6 +53,30 @@ def test_dominance_kernel_matches_numpy_and_the_dense_stencil():
     np.testing.assert_allclose(dom.model_prior(rho), q_dense[:, dom.valid], rtol=1e-10, atol=1e-15)
 
 
+def test_dominance_kernel_comes_from_the_disk_cache_in_the_next_process():
+    """numba's cache serves the kernel to a second process instead of compiling it again.
+
+    As a closure over numba functions it got a new cache key in every process (20-60 s of
+    compilation per ``fit``, ``wavelength`` or test process).
+    """
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from bayesbrdf.dominance_kernel import dominance_sum as f\n"
+        "i, v, one = np.array([0, 1], dtype=np.int32), np.array([1.0]), np.ones(1)\n"
+        "f(np.zeros((1, 2)), i, i[:1], v, i, i[:1], v, one, one, one, one / 2, one, one, 1e-3)\n"
+        "print(sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values()))\n"
+    )
+    runs = [
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        for _ in range(2)
+    ]
+    hits, misses = map(int, runs[1].stdout.split())
+    assert (hits, misses) == (1, 0), [r.stdout for r in runs]
+
+
 def test_dominance_term_prefers_the_truth_shape():
     """At the truth the model's N matches the data's, so agreement beats a lobe-free model."""
     plan, priors, data, dom, *_, truth = _setup()
