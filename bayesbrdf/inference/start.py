@@ -44,14 +44,19 @@ class MapResult:
 
 
 def _gradient(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray]:
-    """Value and central-difference gradient of ``log_post`` at ``z``, in one batched call."""
+    """Value and central-difference gradient of ``log_post`` at ``z``, in one batched call.
+
+    A component is NaN where both probes are −inf (a line search's probe outside the
+    support); the L-BFGS-B objective zeroes it, and in Newton steps it fails the line search.
+    """
     p = z.size
     rows = np.repeat(z[None, :], 2 * p + 1, axis=0)
     idx = np.arange(p)
     rows[1 + idx, idx] += h
     rows[1 + p + idx, idx] -= h
     v = log_post(rows)
-    return float(v[0]), (v[1 : p + 1] - v[p + 1 :]) / (2.0 * h)
+    with np.errstate(invalid="ignore"):  # -inf - -inf
+        return float(v[0]), (v[1 : p + 1] - v[p + 1 :]) / (2.0 * h)
 
 
 def hessian(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> np.ndarray:

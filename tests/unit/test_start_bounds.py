@@ -34,3 +34,22 @@ def test_starts_from_a_map_on_bounds_stay_inside_without_warnings():
     # The ensembles are still distinct (overdispersed), not collapsed onto the MAP.
     centres = starts.mean(axis=1)
     assert np.ptp(centres[:, 5]) > 0.1
+
+
+def test_map_search_quiet_where_its_line_search_leaves_the_support():
+    """A log posterior that is −inf beyond a constraint inside the bounds (z0 > 6).
+
+    L-BFGS-B's first trial from (0, 2) is the bound z0 = 10, where both difference probes
+    are −inf (their difference NaN): the search must back off quietly (pytest turns warnings
+    into errors) and still find the mode.
+    """
+    from bayesbrdf.inference.start import find_map
+
+    def log_post(z):
+        z = np.atleast_2d(z)
+        v = -0.5 * (((z[:, 0] - 3.0) / 0.5) ** 2 + z[:, 1] ** 2)
+        return np.where(z[:, 0] > 6.0, -np.inf, v)
+
+    bounds = np.array([[-10.0, 10.0], [-10.0, 10.0]])
+    m = find_map(log_post, np.array([[0.0, 2.0]]), bounds=bounds, n_starts=1)
+    np.testing.assert_allclose(m.z, [3.0, 0.0], atol=1e-4)
