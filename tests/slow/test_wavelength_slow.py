@@ -50,7 +50,10 @@ HEADER = [
 
 
 def _commit() -> str:
-    """The commit the row was computed at (``+dirty`` with uncommitted changes), or ``""``."""
+    """The commit the row was computed at (``+dirty`` with uncommitted changes), or ``""``.
+
+    Changes under results/ do not count: the first case of a run rewrites this CSV.
+    """
     import subprocess
 
     def git(*args: str) -> str:
@@ -59,7 +62,7 @@ def _commit() -> str:
         ).stdout.strip()
 
     head = git("rev-parse", "--short", "HEAD")
-    dirty = head and git("status", "--porcelain", "--untracked-files=no")
+    dirty = head and git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!results")
     return head + ("+dirty" if dirty else "")
 
 
