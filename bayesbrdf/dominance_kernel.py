@@ -3,7 +3,7 @@
 Importing this module imports numba, so :class:`bayesbrdf.posterior.DominanceTerm` imports it
 only when the term is first evaluated. The kernel lives at module level, with its helpers as
 globals, so that numba's on-disk cache finds it again in the next process: as a closure over
-numba functions, it got a new cache key (and a 20–60 s compilation) in every process.
+numba functions, it got a new cache key (and a compilation: 19–27 s at load 3) in every process.
 
 The numpy form it must equal is :meth:`bayesbrdf.posterior.DominanceTerm.reference`.
 """
