@@ -56,8 +56,8 @@ def test_dominance_kernel_matches_numpy_and_the_dense_stencil():
 def test_dominance_kernel_comes_from_the_disk_cache_in_the_next_process():
     """numba's cache serves the kernel to a second process instead of compiling it again.
 
-    As a closure over numba functions it got a new cache key in every process (20-60 s of
-    compilation per ``fit``, ``wavelength`` or test process).
+    As a closure over numba functions it got a new cache key in every process (19-27 s of
+    compilation at load 3 per ``fit``, ``wavelength`` or test process).
     """
     import subprocess
     import sys
