@@ -10,8 +10,10 @@ How a run goes:
    roughly Gaussian posteriors such as the BRDF models' amplitude-roughness trade-offs) and the
    affine-invariant stretch move (``StretchMove``, weight 0.2: robust, and it keeps walkers
    moving when DE's difference vectors are poorly scaled).
-3. All ensembles advance one chunk (check points at every multiple of ``chunk`` steps, and at
-   ``max_steps``); then, on all K·W walkers pooled:
+3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
+   steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
+   into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
+   chain is bitwise what its ensemble gives alone); then, on all K·W walkers pooled:
 
    - τ = integrated autocorrelation time per parameter, measured on the second half of the
      chain (less affected by the start); τ_max = max τ.
@@ -46,7 +48,10 @@ Bad input (wrong shapes, starts outside the support, a foreign backend file) rai
 raises :class:`~bayesbrdf.errors.WorkFailed` (emcee would otherwise silently reject NaN).
 """
 
+import contextlib
+import functools
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +62,7 @@ import numpy as np
 from bayesbrdf.atomic import atomic_path
 from bayesbrdf.errors import BadInput, WorkFailed
 from bayesbrdf.inference.diagnostics import convergence, integrated_time
+from bayesbrdf.inference.lockstep import Lockstep
 
 __all__ = ["BACKEND_MARKER", "DEFAULT_CHUNK", "MOVES", "SamplingResult", "run_ensembles"]
 
@@ -191,11 +197,23 @@ def _buffered_backend_class():
     import emcee
 
     class BufferedHDFBackend(emcee.backends.HDFBackend):
-        """Keeps steps in memory until :meth:`flush`; the file layout is emcee's own."""
+        """Keeps steps in memory until :meth:`flush`; the file layout is emcee's own.
+
+        The ensembles' threads (:class:`~bayesbrdf.inference.lockstep.Lockstep`) share one
+        file, and HDF5 refuses to open a file for writing that is open for reading, so the
+        file is opened by one backend at a time.
+        """
+
+        _file_lock = threading.RLock()
 
         def __init__(self, *args, **kwargs) -> None:
             super().__init__(*args, **kwargs)
             self._steps: list = []
+
+        @contextlib.contextmanager
+        def open(self, mode="r"):
+            with self._file_lock, super().open(mode) as f:
+                yield f
 
         def save_step(self, state, accepted) -> None:
             if state.blobs is not None:
@@ -375,6 +393,7 @@ def run_ensembles(
         raise BadInput("resume needs a backend file")
 
     checked = _checked(log_prob)
+    together = Lockstep(checked)
     backends: list = [None] * k_ens
     if backend is not None:
         backends = _open_backends(
@@ -385,10 +404,19 @@ def run_ensembles(
     for k in range(k_ens):
         try:
             sampler = emcee.EnsembleSampler(
-                n_walk, n_dim, checked, moves=_moves(), vectorize=True, backend=backends[k]
+                n_walk,
+                n_dim,
+                together.client(k),
+                moves=_moves(),
+                vectorize=True,
+                backend=backends[k],
             )
         except (OSError, ValueError) as e:
             raise BadInput(f"cannot use backend {backend} for ensemble {k}: {e}") from None
+        # emcee's wrapper of log_prob prints the walkers and a traceback to stdout on any
+        # exception (an ensemble stopped by its partner's error included); errors here are
+        # raised with their own message, so the function is called directly.
+        sampler.log_prob_fn = together.client(k)
         if sampler.iteration == 0:  # a fresh start (a resumed group carries its own state)
             state = np.random.RandomState(np.random.MT19937(children[k])).get_state()
             sampler.random_state = state
@@ -414,15 +442,23 @@ def run_ensembles(
     try:
         while done < max_steps and not (check is not None and check.converged):
             target = min(max_steps, (done // chunk + 1) * chunk)
-            for k, sampler in enumerate(samplers):
-                n = target - sampler.iteration
-                if n > 0:
-                    initial = starts[k] if sampler.iteration == 0 else None
-                    try:
-                        sampler.run_mcmc(initial, n, progress=False, skip_initial_state_check=True)
-                    finally:
-                        if backends[k] is not None:
-                            backends[k].flush()
+            jobs = {
+                k: functools.partial(
+                    sampler.run_mcmc,
+                    starts[k] if sampler.iteration == 0 else None,
+                    target - sampler.iteration,
+                    progress=False,
+                    skip_initial_state_check=True,
+                )
+                for k, sampler in enumerate(samplers)
+                if sampler.iteration < target
+            }
+            try:
+                together.run(jobs)
+            finally:
+                for b in backends:
+                    if b is not None:
+                        b.flush()
             if bar is not None:
                 bar.update(target - done)
             done = target

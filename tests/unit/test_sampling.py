@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bayesbrdf.errors import BadInput, WorkFailed
-from bayesbrdf.inference.sampling import BACKEND_MARKER, run_ensembles
+from bayesbrdf.inference.sampling import BACKEND_MARKER, MOVES, run_ensembles
 
 MEAN = np.array([1.0, -2.0])
 COV = np.array([[1.0, 1.6], [1.6, 4.0]])  # sd 1 and 2, correlation 0.8
@@ -133,8 +133,8 @@ def test_resumed_run_is_bitwise_identical_to_an_uninterrupted_one(tmp_path):
     np.testing.assert_array_equal(again.chains, full.chains)
 
 
-def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path):
-    """An exception in the middle of a chunk (ensembles left at different steps) loses nothing."""
+def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path, capsys):
+    """An exception in the middle of a chunk stops every ensemble there and loses nothing."""
     starts = _starts(k=2, w=8)
     settings = dict(seed=4, chunk=30, min_ess=1e9)
     full = run_ensembles(gaussian, starts, max_steps=100, **settings)
@@ -143,19 +143,46 @@ def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path):
 
     def interrupted(z):
         calls["n"] += 1
-        if calls["n"] > 150:  # 2 calls per step: ensemble 1 dies in its 2nd chunk (30 + 45)
+        if calls["n"] > 150:  # one call per half-step of both ensembles: in chunk 3
             raise RuntimeError("interrupted")
         return gaussian(z)
 
     path = tmp_path / "run.h5"
     with pytest.raises(RuntimeError, match="interrupted"):
         run_ensembles(interrupted, starts, max_steps=100, backend=path, **settings)
+    assert capsys.readouterr().out == ""  # emcee's wrapper would print the walkers
     with h5py.File(path, "r") as f:
         steps = [int(f[g].attrs["iteration"]) for g in ("ensemble_0", "ensemble_1")]
-    assert steps[0] != steps[1] and 30 < max(steps) <= 60
+    assert steps[0] == steps[1] and 60 < steps[0] < 90
     resumed = run_ensembles(gaussian, starts, max_steps=100, backend=path, resume=True, **settings)
     np.testing.assert_array_equal(resumed.chains, full.chains)
     np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
+
+
+def test_ensembles_share_each_call_and_keep_the_chains_they_have_alone():
+    """K ensembles make one log_prob call per half-step (K·W/2 walkers), and each chain is
+    bitwise the one plain emcee gives that ensemble alone with the same seed and moves."""
+    import emcee
+
+    k, w, steps = 3, 8, 40
+    starts = _starts(k=k, w=w)
+    sizes = []
+
+    def counted(z):
+        sizes.append(len(z))
+        return gaussian(z)
+
+    run = run_ensembles(counted, starts, seed=9, max_steps=steps, chunk=steps, min_ess=1e9)
+    # The starts are checked ensemble by ensemble; then one call for all initial states, and
+    # one per half-step.
+    assert sizes == [w] * k + [k * w] + [k * w // 2] * (2 * steps)
+    for e, child in enumerate(np.random.SeedSequence(9).spawn(k)):
+        moves = [(getattr(emcee.moves, name)(), weight) for name, weight in MOVES]
+        alone = emcee.EnsembleSampler(w, 2, gaussian, moves=moves, vectorize=True)
+        alone.random_state = np.random.RandomState(np.random.MT19937(child)).get_state()
+        alone.run_mcmc(starts[e], steps, progress=False)
+        kept = np.swapaxes(alone.get_chain()[run.burn :: run.thin], 0, 1)
+        np.testing.assert_array_equal(run.chains[e * w : (e + 1) * w], kept)
 
 
 def test_backend_file_is_readable_by_stock_emcee(tmp_path):
