@@ -402,21 +402,17 @@ def run_ensembles(
     samplers = []
     children = np.random.SeedSequence(int(seed)).spawn(k_ens)
     for k in range(k_ens):
+        log_prob_k = together.client(k)
         try:
             sampler = emcee.EnsembleSampler(
-                n_walk,
-                n_dim,
-                together.client(k),
-                moves=_moves(),
-                vectorize=True,
-                backend=backends[k],
+                n_walk, n_dim, log_prob_k, moves=_moves(), vectorize=True, backend=backends[k]
             )
         except (OSError, ValueError) as e:
             raise BadInput(f"cannot use backend {backend} for ensemble {k}: {e}") from None
         # emcee's wrapper of log_prob prints the walkers and a traceback to stdout on any
         # exception (an ensemble stopped by its partner's error included); errors here are
         # raised with their own message, so the function is called directly.
-        sampler.log_prob_fn = together.client(k)
+        sampler.log_prob_fn = log_prob_k
         if sampler.iteration == 0:  # a fresh start (a resumed group carries its own state)
             state = np.random.RandomState(np.random.MT19937(children[k])).get_state()
             sampler.random_state = state
