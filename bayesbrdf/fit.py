@@ -14,6 +14,7 @@ import numpy as np
 import bayesbrdf
 from bayesbrdf.dettest import DetTest, auto_includes_diffraction, n_diffraction_cells, run_dettest
 from bayesbrdf.errors import BadInput
+from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
 from bayesbrdf.inference.priors import PriorSet, default_priors, load_priors
 from bayesbrdf.io.table import CHANNELS, BRDFTable
 from bayesbrdf.model import ModelSpec
@@ -74,6 +75,10 @@ class FitOptions:
         ignored. For the accuracy benchmark's data knob (DESIGN §9).
     raw_fraction : float
         Share of the raw bins for ``scene="raw"``, in (0, 1].
+    moves : str
+        The sampler's move set: ``de-stretch`` (emcee's DE and stretch moves, the default) or
+        ``surrogate`` (surrogate transitions after a pilot of plain steps; exact, and several
+        times more effective samples per step: :mod:`bayesbrdf.inference.moves`).
     """
 
     walkers: int | None = None
@@ -97,6 +102,7 @@ class FitOptions:
     max_nested_rhat: float = 1.01
     scene: str = "reduced"
     raw_fraction: float = 0.01
+    moves: str = "de-stretch"
 
 
 #: ``--quick``: a short but real run (converged is reported honestly).
@@ -159,6 +165,13 @@ def fit_table(
     """
     t0 = time.perf_counter()
     name = table.name
+    if options.moves not in MOVE_SETS:
+        raise BadInput(f"unknown move set {options.moves!r}; valid: {', '.join(MOVE_SETS)}")
+    if options.moves == "surrogate" and options.max_steps <= DEFAULT_PILOT:
+        raise BadInput(
+            f"--moves surrogate needs --max-steps above its pilot of {DEFAULT_PILOT} steps, "
+            f"got {options.max_steps}"
+        )
     reduced = reduce_table(table)
     _check_channels(reduced, name)
     det = run_dettest(reduced)
@@ -242,6 +255,9 @@ def fit_table(
         resume=options.resume,
         progress=options.progress,
         names=names,
+        moves=options.moves,
+        pilot=DEFAULT_PILOT,
+        noise=_noise_hint(priors, data),
     )
     obs = data.mask
     map_x = priors.from_unconstrained(best.z[None])[0]
@@ -305,6 +321,19 @@ def _raw_scene(table: BRDFTable, reduced: Reduced, options: FitOptions):
     y = np.where(mask, np.log(np.where(mask, scene.values, 0.0) + reduced.eps), 0.0)
     data = FitData(y=y, s2_noise=np.zeros_like(y), mask=mask)
     return scene, data, (sample.index[:, 0], sample.index[:, 1])
+
+
+def _noise_hint(priors: PriorSet, data: FitData) -> tuple[int, float] | None:
+    """The surrogate's noise term: ``sigma0``'s column and the typical noise variance.
+
+    Only where ``sigma0`` is sampled as ``log σ0`` (its default half-normal prior); other
+    coordinates get the plain quadratic surrogate.
+    """
+    prior = priors["sigma0"]
+    if prior.coordinate != "log" or prior.shift != 0.0:
+        return None
+    floor = float(np.median(data.s2_noise[data.mask])) if data.mask.any() else 0.0
+    return len(priors) - 1, floor
 
 
 def _channel_blocks(names: Sequence[str]) -> list[np.ndarray]:

@@ -45,6 +45,13 @@ def add_fit_options(parser: argparse.ArgumentParser) -> None:
         help="phi_d mean of the specular lobe (default: exact, alpha-tabulated)",
     )
     g.add_argument("--phi-samples", type=int, default=4, metavar="K", help="K for quadrature")
+    g.add_argument(
+        "--moves",
+        choices=("de-stretch", "surrogate"),
+        default="de-stretch",
+        help="emcee moves: DE + stretch (default), or surrogate transitions after a pilot "
+        "(exact; several times the effective samples per step)",
+    )
 
 
 def fit_options_from_args(args: argparse.Namespace):
@@ -61,6 +68,7 @@ def fit_options_from_args(args: argparse.Namespace):
         priors=args.priors,
         phi_mode=args.phi_mode,
         phi_samples=args.phi_samples,
+        moves=args.moves,
         progress=not getattr(args, "json", False) and sys.stderr.isatty(),
     )
     if args.quick:

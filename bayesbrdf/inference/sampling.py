@@ -63,13 +63,26 @@ from bayesbrdf.atomic import atomic_path
 from bayesbrdf.errors import BadInput, WorkFailed
 from bayesbrdf.inference.diagnostics import convergence, integrated_time
 from bayesbrdf.inference.lockstep import Lockstep
+from bayesbrdf.inference.moves import (
+    DEFAULT_PILOT,
+    MOVE_SETS,
+    MOVES,
+    TRANSITION_WEIGHT,
+    emcee_moves,
+)
+from bayesbrdf.inference.surrogate import QuadraticSurrogate, fit_surrogate
 
-__all__ = ["BACKEND_MARKER", "DEFAULT_CHUNK", "MOVES", "SamplingResult", "run_ensembles"]
+__all__ = [
+    "BACKEND_MARKER",
+    "DEFAULT_CHUNK",
+    "DEFAULT_PILOT",
+    "MOVES",
+    "SamplingResult",
+    "run_ensembles",
+]
 
 #: Steps between convergence checks.
 DEFAULT_CHUNK = 200
-#: The emcee move mixture, as (name, weight).
-MOVES = (("DEMove", 0.8), ("StretchMove", 0.2))
 #: Root attribute that marks a bayesbrdf backend file.
 BACKEND_MARKER = "bayesbrdf_sampling"
 _BACKEND_FORMAT = 1
@@ -137,17 +150,9 @@ class SamplingResult:
             "wall_s": float(self.wall_s),
             "acceptance_mean": float(np.mean(self.acceptance)),
             "seed": int(self.seed),
-            "moves": [list(m) for m in MOVES],
             **self.settings,
             "diagnostics": self.diagnostics,
         }
-
-
-def _moves() -> list:
-    import emcee
-
-    kinds = {"DEMove": emcee.moves.DEMove, "StretchMove": emcee.moves.StretchMove}
-    return [(kinds[name](), weight) for name, weight in MOVES]
 
 
 def _checked(log_prob: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
@@ -245,7 +250,13 @@ def _buffered_backend_class():
 
 
 def _open_backends(
-    path: str | Path, *, resume: bool, seed: int, shape: tuple[int, int, int], chunk: int
+    path: str | Path,
+    *,
+    resume: bool,
+    seed: int,
+    shape: tuple[int, int, int],
+    chunk: int,
+    moves: str,
 ) -> list:
     """One emcee HDFBackend per ensemble, in one file (module docstring)."""
     import h5py
@@ -272,6 +283,12 @@ def _open_backends(
                     f"cannot resume from {path}: it was written with {key} = "
                     f"{attrs.get(key)}, this run has {key} = {value}; use the same settings"
                 )
+        written = str(attrs.get("moves", "de-stretch"))
+        if written != moves:
+            raise BadInput(
+                f"cannot resume from {path}: it was written with moves = {written}, this run "
+                f"has moves = {moves}; use the same settings"
+            )
     else:
         if not path.parent.is_dir():
             raise BadInput(f"backend directory {path.parent} does not exist; create it first")
@@ -279,10 +296,69 @@ def _open_backends(
             with h5py.File(tmp, "w") as f:
                 f.attrs[BACKEND_MARKER] = _BACKEND_FORMAT
                 f.attrs["chunk"] = chunk
+                f.attrs["moves"] = moves
                 for key, value in expected.items():
                     f.attrs[key] = value
     backend_class = _buffered_backend_class()
     return [backend_class(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
+
+
+def _install_surrogates(
+    samplers: list, transitions: list, backends: list, pilot: int, noise: tuple | None
+) -> None:
+    """Give each ensemble's transition move the surrogate fitted to its pilot's second half.
+
+    The surrogate is stored in the ensemble's backend group, and read back on resume.
+    """
+    column, floor = noise if noise is not None else (None, 0.0)
+    for sampler, move, backend in zip(samplers, transitions, backends, strict=True):
+        stored = _read_surrogate(backend) if backend is not None else None
+        if stored is not None:
+            move.surrogate = stored or None
+            continue
+        x = sampler.get_chain()[pilot // 2 : pilot]
+        lp = sampler.get_log_prob()[pilot // 2 : pilot]
+        move.surrogate = fit_surrogate(
+            x.reshape(-1, x.shape[-1]), lp.reshape(-1), noise_column=column, floor=floor
+        )
+        if backend is not None:
+            with backend.open("a") as f:
+                g = f[backend.name]
+                g.attrs["surrogate_fitted"] = int(move.surrogate is not None)
+                if move.surrogate is not None:
+                    for key, value in move.surrogate.to_arrays().items():
+                        g.attrs[f"surrogate_{key}"] = value
+
+
+def _read_surrogate(backend) -> "QuadraticSurrogate | bool | None":
+    """The stored surrogate; False when the pilot had none; None when none was stored."""
+    with backend.open("r") as f:
+        attrs = f[backend.name].attrs
+        if "surrogate_fitted" not in attrs:
+            return None
+        if not int(attrs["surrogate_fitted"]):
+            return False
+        keys = [k for k in attrs if k.startswith("surrogate_") and k != "surrogate_fitted"]
+        arrays = {k.removeprefix("surrogate_"): attrs[k] for k in keys}
+        return QuadraticSurrogate.from_arrays(arrays)
+
+
+def _surrogate_info(move, chains: np.ndarray, lp: np.ndarray) -> dict:
+    """A transition move's surrogate and acceptance, and its error on the kept draws.
+
+    ``error_sd`` is the standard deviation of surrogate minus log posterior over the kept
+    draws (``chains``, ``lp`` of this ensemble): what the acceptance of transitions depends on.
+    """
+    sur = move.surrogate
+    info: dict = {"fitted": sur is not None}
+    if sur is not None:
+        info.update(rms_fit=float(sur.rms), n_points=int(sur.n_points))
+        error = sur(chains.reshape(-1, chains.shape[-1])) - lp.reshape(-1)
+        error = error[np.isfinite(error)]
+        info["error_sd"] = float(np.std(error)) if error.size else None
+    if move.n_proposed:
+        info["transition_acceptance"] = move.n_accepted / move.n_proposed
+    return info
 
 
 @dataclass
@@ -299,14 +375,16 @@ class _Check:
     converged: bool
 
 
-def _check(samplers: list, names: tuple[str, ...], ensemble: np.ndarray, **thresholds) -> _Check:
-    """Burn-in, thinning and convergence on all walkers pooled (module docstring)."""
+def _check(
+    samplers: list, names: tuple[str, ...], ensemble: np.ndarray, min_burn: int, **thresholds
+) -> _Check:
+    """Burn-in (at least ``min_burn``), thinning and convergence on all walkers pooled."""
     n = min(s.iteration for s in samplers)
     x = np.concatenate([s.get_chain()[:n] for s in samplers], axis=1)  # (n, K·W, P)
     lp = np.concatenate([s.get_log_prob()[:n] for s in samplers], axis=1)  # (n, K·W)
     tau = integrated_time(x[n // 2 :])
     tau_max, tau_min = float(np.max(tau)), float(np.min(tau))
-    burn = math.ceil(5 * tau_max) if math.isfinite(tau_max) else n
+    burn = max(math.ceil(5 * tau_max), min_burn) if math.isfinite(tau_max) else n
     thin = max(1, int(tau_min // 2)) if math.isfinite(tau_min) else 1
     enough = burn + 4 * thin <= n
     if not enough:  # too short to discard 5 tau: keep the second half, never converged
@@ -330,6 +408,9 @@ def run_ensembles(
     resume: bool = False,
     progress: bool = False,
     names: Sequence[str] | None = None,
+    moves: str = "de-stretch",
+    pilot: int = DEFAULT_PILOT,
+    noise: tuple[int, float] | None = None,
 ) -> SamplingResult:
     """Run K emcee ensembles in chunks until converged or ``max_steps``.
 
@@ -357,6 +438,15 @@ def run_ensembles(
         Show a tqdm progress bar on stderr.
     names : sequence of str, optional
         Parameter names for the diagnostics (default ``p0``, ``p1``, ...).
+    moves : {"de-stretch", "surrogate"}, default "de-stretch"
+        The move set (:mod:`bayesbrdf.inference.moves`).
+    pilot : int, default :data:`DEFAULT_PILOT`
+        ``moves="surrogate"``: plain steps before each ensemble's surrogate is fitted to the
+        second half of them; they are all burn-in.
+    noise : (int, float), optional
+        ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
+        surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
+        quadratic.
 
     Returns
     -------
@@ -391,21 +481,29 @@ def run_ensembles(
         raise BadInput(f"max_steps and chunk must be >= 1, got {max_steps} and {chunk}")
     if resume and backend is None:
         raise BadInput("resume needs a backend file")
+    if moves not in MOVE_SETS:
+        raise BadInput(f"unknown move set {moves!r}; valid: {', '.join(MOVE_SETS)}")
+    surrogate = moves == "surrogate"
+    if surrogate and not 4 <= pilot < max_steps:
+        raise BadInput(f"pilot must be >= 4 and below max_steps = {max_steps}, got {pilot}")
 
     checked = _checked(log_prob)
     together = Lockstep(checked)
     backends: list = [None] * k_ens
     if backend is not None:
         backends = _open_backends(
-            backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk
+            backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk, moves=moves
         )
-    samplers = []
+    samplers, transitions = [], []
     children = np.random.SeedSequence(int(seed)).spawn(k_ens)
     for k in range(k_ens):
         log_prob_k = together.client(k)
+        move_list = emcee_moves(moves)
+        if surrogate:
+            transitions.append(move_list[0][0])
         try:
             sampler = emcee.EnsembleSampler(
-                n_walk, n_dim, log_prob_k, moves=_moves(), vectorize=True, backend=backends[k]
+                n_walk, n_dim, log_prob_k, moves=move_list, vectorize=True, backend=backends[k]
             )
         except (OSError, ValueError) as e:
             raise BadInput(f"cannot use backend {backend} for ensemble {k}: {e}") from None
@@ -426,7 +524,10 @@ def run_ensembles(
 
     ensemble = np.repeat(np.arange(k_ens), n_walk)
     thresholds = {"min_ess": min_ess, "max_nested_rhat": max_nested_rhat}
+    thresholds["min_burn"] = pilot if surrogate else 0
     done = min(s.iteration for s in samplers)
+    if surrogate and done >= pilot:
+        _install_surrogates(samplers, transitions, backends, pilot, noise)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -438,6 +539,8 @@ def run_ensembles(
     try:
         while done < max_steps and not (check is not None and check.converged):
             target = min(max_steps, (done // chunk + 1) * chunk)
+            if surrogate and done < pilot:
+                target = min(target, pilot)
             jobs = {
                 k: functools.partial(
                     sampler.run_mcmc,
@@ -458,6 +561,10 @@ def run_ensembles(
             if bar is not None:
                 bar.update(target - done)
             done = target
+            if surrogate and done == pilot:
+                _install_surrogates(samplers, transitions, backends, pilot, noise)
+            if done % chunk and done < max_steps:
+                continue  # the pilot's end, not a check point
             check = _check(samplers, names, ensemble, **thresholds)
             if bar is not None:
                 diag = check.diagnostics
@@ -471,6 +578,17 @@ def run_ensembles(
             bar.close()
 
     acceptance = np.concatenate([s.acceptance_fraction for s in samplers])
+    settings = {"move_set": moves, "moves": [list(m) for m in MOVES]}
+    if surrogate:
+        plain = 1.0 - TRANSITION_WEIGHT
+        settings["moves"] = [["SurrogateTransition", TRANSITION_WEIGHT]] + [
+            [name, round(plain * weight, 6)] for name, weight in MOVES
+        ]
+        settings["pilot"] = int(pilot)
+        settings["surrogates"] = [
+            _surrogate_info(m, check.chains[ensemble == k], check.lp[ensemble == k])
+            for k, m in enumerate(transitions)
+        ]
     return SamplingResult(
         chains=check.chains,
         lp=check.lp,
@@ -486,6 +604,7 @@ def run_ensembles(
         names=names,
         seed=int(seed),
         settings={
+            **settings,
             "max_steps": int(max_steps),
             "chunk": int(chunk),
             "min_ess": float(min_ess),

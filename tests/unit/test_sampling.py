@@ -284,3 +284,106 @@ def test_very_short_runs_return_draws_and_are_not_converged(max_steps):
     assert r.n_steps == max_steps and r.converged is False
     assert r.chains.shape[0] == 12 and r.chains.shape[1] >= 1
     assert 0 <= r.burn < max_steps
+
+
+# ---- moves="surrogate" (bayesbrdf.inference.moves) --------------------------------------------
+TAU_S = 0.3  # σ ~ HalfNormal(0.3), sampled as s = log σ
+
+
+def gaussian_and_scale(z: np.ndarray) -> np.ndarray:
+    """The correlated Gaussian in z[:, :2] times a half-normal σ in ``s = z[:, 2] = log σ``
+    (density of s: σ · p(σ), non-Gaussian): E[σ] = τ √(2/π), E[σ²] = τ²."""
+    s = z[:, 2]
+    return gaussian(z[:, :2]) + s - np.exp(2.0 * s) / (2.0 * TAU_S**2)
+
+
+def _starts3(k=4, w=16, seed=1):
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([_starts(k, 1, seed=seed)[:, 0], rng.normal(-1.5, 0.5, size=k)])
+    return centres[:, None, :] + 1e-3 * rng.normal(size=(k, w, 3))
+
+
+@pytest.mark.parametrize("noise", [(2, 0.0), None], ids=["noise-form", "plain-quadratic"])
+def test_surrogate_moves_sample_the_exact_posterior(noise):
+    """Exact whatever the surrogate: the noise form represents this target exactly, the plain
+    quadratic cannot (s is not Gaussian); both must give the target's moments."""
+    r = run_ensembles(
+        gaussian_and_scale, _starts3(), seed=5, max_steps=1500, chunk=100, min_ess=4000,
+        names=["a", "b", "s"], moves="surrogate", noise=noise,
+    )  # fmt: skip
+    assert r.converged is True and r.burn >= 100
+    x = r.chains.reshape(-1, 3)
+    sigma = np.exp(x[:, 2])
+    ess = np.array([r.diagnostics["parameters"][n]["ess_bulk"] for n in "abs"])
+    truth = [MEAN[0], MEAN[1], TAU_S * math.sqrt(2.0 / math.pi)]
+    sds = [1.0, 2.0, TAU_S * math.sqrt(1.0 - 2.0 / math.pi)]
+    estimates = [x[:, 0].mean(), x[:, 1].mean(), sigma.mean()]
+    for est, mu, sd, n in zip(estimates, truth, sds, ess, strict=True):
+        assert abs(est - mu) < 4.0 * sd / math.sqrt(n)
+    assert np.mean(sigma**2) == pytest.approx(TAU_S**2, rel=0.05)
+    np.testing.assert_allclose(np.cov(x[:, :2].T), COV, rtol=0.1, atol=0.05)
+    info = r.to_dict()
+    assert info["move_set"] == "surrogate" and info["pilot"] == 100
+    assert info["moves"] == [["SurrogateTransition", 0.8], ["DEMove", 0.16], ["StretchMove", 0.04]]
+    assert all(s["fitted"] for s in info["surrogates"])
+    if noise is not None:  # the exact form: transitions are (nearly) independent draws
+        assert all(s["transition_acceptance"] > 0.95 for s in info["surrogates"])
+        assert all(s["error_sd"] < 1e-6 for s in info["surrogates"])
+
+
+def test_surrogate_moves_need_far_fewer_steps_per_effective_sample():
+    settings = dict(seed=5, max_steps=600, chunk=600, min_ess=1e9, names=["a", "b", "s"])
+    plain = run_ensembles(gaussian_and_scale, _starts3(), **settings)
+    fast = run_ensembles(
+        gaussian_and_scale, _starts3(), moves="surrogate", noise=(2, 0.0), **settings
+    )
+    per_step = {}  # bulk ESS per step after burn-in (the burn-in and thinning differ)
+    for name, r in (("plain", plain), ("fast", fast)):
+        ess = min(p["ess_bulk"] for p in r.diagnostics["parameters"].values())
+        per_step[name] = ess / (r.n_steps - r.burn)
+    assert per_step["fast"] > 5.0 * per_step["plain"]
+    assert np.max(fast.tau) < np.max(plain.tau) / 3.0
+
+
+def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
+    starts = _starts3(k=2, w=8)
+    settings = dict(seed=21, min_ess=1e9, moves="surrogate", pilot=30, noise=(2, 0.0))
+    full = run_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=40, **settings)
+    other_chunks = run_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=75, **settings)
+    np.testing.assert_array_equal(other_chunks.chains[:, -50:], full.chains[:, -50:])
+    path = tmp_path / "run.h5"
+    first = run_ensembles(
+        gaussian_and_scale, starts, max_steps=70, chunk=40, backend=path, **settings
+    )
+    with h5py.File(path, "r") as f:
+        assert f.attrs["moves"] == "surrogate"
+        assert f["ensemble_0"].attrs["surrogate_fitted"] == 1
+    assert first.n_steps == 70
+    resumed = run_ensembles(
+        gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.lp, full.lp)
+    with pytest.raises(BadInput, match="moves = surrogate, this run has moves = de-stretch"):
+        run_ensembles(
+            gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
+            seed=21, min_ess=1e9,
+        )  # fmt: skip
+
+
+def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
+    r = run_ensembles(
+        gaussian_and_scale, _starts3(k=2, w=6), seed=1, max_steps=60, chunk=60, min_ess=1e9,
+        moves="surrogate", pilot=4,
+    )  # fmt: skip
+    assert r.n_steps == 60
+    assert [s["fitted"] for s in r.to_dict()["surrogates"]] == [False, False]
+
+
+def test_bad_move_settings():
+    with pytest.raises(BadInput, match="unknown move set 'hmc'"):
+        run_ensembles(gaussian_and_scale, _starts3(), seed=0, max_steps=10, moves="hmc")
+    with pytest.raises(BadInput, match="pilot must be >= 4 and below max_steps = 100, got 100"):
+        run_ensembles(
+            gaussian_and_scale, _starts3(), seed=0, max_steps=100, moves="surrogate", pilot=100
+        )
