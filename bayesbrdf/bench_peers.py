@@ -20,6 +20,10 @@ The same model and data, fitted three ways in one run:
     starts, DE + stretch moves, dominance prior), E ensembles of W walkers; and the same
     without the dominance prior (``bayesbrdf_fit_no_dominance``: the likelihood's cost alone,
     the kind of posterior lmfit samples).
+(d) **bayesbrdf, surrogate moves** — the same ``fit`` with ``--moves surrogate``
+    (``bayesbrdf_fit_surrogate``, :mod:`bayesbrdf.inference.moves`): a pilot of 100 plain
+    steps (all burn-in), then exact surrogate transitions. Run when the budget exceeds the
+    pilot.
 
 Both samplers get the same number of walkers (E·W for lmfit) and the same fixed number of
 steps (``fit``'s early stop is switched off with ``min_ess = inf``), and both are judged by the
@@ -31,7 +35,8 @@ chain = walker, and mean, sd and the 94 % HDI through
 time: for ``fit`` its whole wall time (reduction, derivative test, MAP, sampling, run), for
 lmfit only the emcee call (its least-squares start and numpy set-up are reported apart), which
 favours lmfit. ``ess_per_s_ratio_vs_lmfit`` = bayesbrdf's minimum over the physical
-parameters of ESS/s divided by lmfit-emcee's; the target is >= 10.
+parameters of ESS/s divided by lmfit-emcee's (default moves); the target is >= 10.
+``ess_per_s_ratio_surrogate_vs_lmfit`` is the same for (d).
 
 Posterior differences, stated: lmfit's priors are uniform in the natural parameters inside
 the same ranges (bayesbrdf's are log-uniform for scales) and its noise model is one σ
@@ -55,6 +60,7 @@ import numpy as np
 
 from bayesbrdf.atomic import atomic_path, output_folder
 from bayesbrdf.errors import BadInput
+from bayesbrdf.inference.moves import DEFAULT_PILOT
 from bayesbrdf.reduce import Reduced
 
 __all__ = [
@@ -375,12 +381,23 @@ def lmfit_emcee_fit(
 
 
 def bayesbrdf_fit(
-    table, spec, truth, *, walkers, ensembles, steps, seed, quick, dominance: bool = True
+    table,
+    spec,
+    truth,
+    *,
+    walkers,
+    ensembles,
+    steps,
+    seed,
+    quick,
+    dominance: bool = True,
+    moves: str = "de-stretch",
 ) -> dict:
-    """(c) bayesbrdf's ``fit`` with its defaults and a fixed number of steps.
+    """(c), (d) bayesbrdf's ``fit`` with its defaults and a fixed number of steps.
 
     ``dominance=False`` turns the dominance prior off (``--det-prior-weight 0``): the same
-    kind of posterior as lmfit's, at the likelihood's cost alone.
+    kind of posterior as lmfit's, at the likelihood's cost alone. ``moves="surrogate"`` is
+    ``--moves surrogate``.
     """
     from bayesbrdf.fit import QUICK, FitOptions, fit_table
     from bayesbrdf.inference.results import run_info, summarize
@@ -393,6 +410,7 @@ def bayesbrdf_fit(
         seed=seed,
         min_ess=math.inf,
         det_prior_weight=1.0 if dominance else 0.0,
+        moves=moves,
         **({k: QUICK[k] for k in ("n_candidates", "n_map_starts")} if quick else {}),
     )
     c0 = time.process_time()
@@ -409,7 +427,8 @@ def bayesbrdf_fit(
         "map_s": float(out.map_s),
         "sampling_s": float(run_info(out.run)["timings"]["sampling_s"]),
     }
-    method = "bayesbrdf_fit" if dominance else "bayesbrdf_fit_no_dominance"
+    method = "bayesbrdf_fit" + ("" if dominance else "_no_dominance")
+    method += "_surrogate" if moves == "surrogate" else ""
     return _scored(method, summarize(out.run), truth, out.wall_s, cpu, extra)
 
 
@@ -421,6 +440,7 @@ def bench_peers(
     steps: int | None = None,
     seed: int = 0,
     no_dominance: bool = True,
+    surrogate: bool = True,
     out: str | os.PathLike | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict:
@@ -429,13 +449,16 @@ def bench_peers(
     Parameters
     ----------
     quick : bool
-        2 ensembles of 26 walkers, 100 steps, ``fit --quick``'s MAP search.
+        2 ensembles of 26 walkers, 150 steps, ``fit --quick``'s MAP search.
     walkers, ensembles, steps : int, optional
         Walkers per ensemble (default 32), ensembles (4) and fixed steps (1000).
     seed : int
         Seed of both samplers.
     no_dominance : bool
         Also run ``fit`` without the dominance prior (``bayesbrdf_fit_no_dominance``).
+    surrogate : bool
+        Also run ``fit --moves surrogate`` (``bayesbrdf_fit_surrogate``) when ``steps``
+        exceeds its pilot.
     out : path, optional
         Folder for ``peers.csv``.
     log : callable, optional
@@ -448,7 +471,8 @@ def bench_peers(
         ``parameters`` -> name -> estimate, sd, z, ESS, ESS per second; ``post_error``,
         ``recovered``, ``min_ess_per_s``), ``ess_per_s_ratio_vs_lmfit``,
         ``ess_per_s_ratio_sampling_only`` (bayesbrdf's ESS per second of sampling alone),
-        ``target_met``, ``ess_per_s_ratio_no_dominance_vs_lmfit``, ``files``.
+        ``target_met``, ``ess_per_s_ratio_no_dominance_vs_lmfit``, the same three ratios
+        and ``target_met`` of (d) under ``surrogate`` (None when it did not run), ``files``.
     """
     from bayesbrdf.plan import get_num_threads
     from bayesbrdf.reduce import reduce_table
@@ -456,7 +480,7 @@ def bench_peers(
 
     walkers = walkers or (26 if quick else 32)
     ensembles = ensembles or (2 if quick else 4)
-    steps = steps or (100 if quick else 1000)
+    steps = steps or (150 if quick else 1000)
     if walkers < 1 or ensembles < 2 or steps < 1:
         raise BadInput("peers needs walkers >= 1, ensembles >= 2 and steps >= 1")
     out_dir = output_folder(out)
@@ -499,8 +523,15 @@ def bench_peers(
         )  # fmt: skip
         methods.append(b0)
         _say(log, b0)
-    ratio = bb["min_ess_per_s"] / lm["min_ess_per_s"] if lm["min_ess_per_s"] > 0 else math.inf
-    sampling_ratio = ratio * bb["wall_s"] / bb["sampling_s"]
+    bs = None
+    if surrogate and steps > DEFAULT_PILOT:
+        bs = bayesbrdf_fit(
+            table, spec, truth, walkers=walkers, ensembles=ensembles, steps=steps, seed=seed,
+            quick=quick, moves="surrogate",
+        )  # fmt: skip
+        methods.append(bs)
+        _say(log, bs)
+    ratio, sampling_ratio, cpu_ratio = _ratios(bb, lm)
     result = {
         "workload": {
             "preset": PRESET,
@@ -518,19 +549,37 @@ def bench_peers(
             "load_average": os.getloadavg()[0],
         },
         "methods": methods,
-        "ess_per_s_ratio_vs_lmfit": float(ratio),
-        "ess_per_s_ratio_sampling_only": float(sampling_ratio),
-        "ess_per_cpu_s_ratio_vs_lmfit": float(bb["min_ess_per_cpu_s"] / lm["min_ess_per_cpu_s"]),
+        "ess_per_s_ratio_vs_lmfit": ratio,
+        "ess_per_s_ratio_sampling_only": sampling_ratio,
+        "ess_per_cpu_s_ratio_vs_lmfit": cpu_ratio,
         "target_met": bool(ratio >= 10.0),
         "ess_per_s_ratio_no_dominance_vs_lmfit": (
             float(b0["min_ess_per_s"] / lm["min_ess_per_s"]) if b0 is not None else None
         ),
+        "surrogate": None,
         "files": {},
     }
+    if bs is not None:
+        s_ratio, s_sampling, s_cpu = _ratios(bs, lm)
+        result["surrogate"] = {
+            "ess_per_s_ratio_vs_lmfit": s_ratio,
+            "ess_per_s_ratio_sampling_only": s_sampling,
+            "ess_per_cpu_s_ratio_vs_lmfit": s_cpu,
+            "target_met": bool(s_ratio >= 10.0),
+        }
     if out_dir is not None:
         path = write_peers_csv(out_dir / "peers.csv", result)
         result["files"]["csv"] = str(path)
     return result
+
+
+def _ratios(bb: dict, lm: dict) -> tuple[float, float, float]:
+    """Min ESS per second of a bayesbrdf fit over lmfit's: whole, sampling only, per CPU s."""
+    if not lm["min_ess_per_s"] > 0:
+        return math.inf, math.inf, math.inf
+    ratio = bb["min_ess_per_s"] / lm["min_ess_per_s"]
+    cpu = bb["min_ess_per_cpu_s"] / lm["min_ess_per_cpu_s"]
+    return float(ratio), float(ratio * bb["wall_s"] / bb["sampling_s"]), float(cpu)
 
 
 def _plan_difference(model: NumpyModel, reduced, spec, truth) -> float:
@@ -575,6 +624,15 @@ def write_peers_csv(path: str | os.PathLike, result: Mapping) -> Path:
         f"thread, load average {w['load_average']:.2f}; numpy vs plan max |log diff| "
         f"{w['numpy_vs_plan_max_abs_log_diff']:.1e}",
     ]
+    sur = result.get("surrogate")
+    if sur:
+        header.insert(
+            4,
+            "with --moves surrogate: ess_per_s_ratio_vs_lmfit "
+            f"{sur['ess_per_s_ratio_vs_lmfit']:.3g}; sampling only "
+            f"{sur['ess_per_s_ratio_sampling_only']:.3g}; per CPU second "
+            f"{sur['ess_per_cpu_s_ratio_vs_lmfit']:.3g}",
+        )
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as f:
             for line in header:

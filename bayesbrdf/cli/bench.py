@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--quick",
         action="store_true",
         help="likelihood: 5 timed repeats instead of 30; accuracy: two values per knob, one "
-        "seed, 10 MCMC steps; peers: 2 x 26 walkers, 100 steps",
+        "seed, 10 MCMC steps; peers: 2 x 26 walkers, 150 steps",
     )
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="(first) seed (default 0)")
     g = parser.add_argument_group("likelihood")
@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-steps",
         type=int,
         metavar="N",
-        help="fixed MCMC steps per walker (accuracy: 200, quick 10; peers: 1000, quick 100)",
+        help="fixed MCMC steps per walker (accuracy: 200, quick 10; peers: 1000, quick 150)",
     )
     g.add_argument(
         "--walkers",
@@ -138,12 +138,12 @@ def peers_text(r: dict) -> str:
     lines = [
         f"data         synthetic:{w['preset']} ({w['n_obs']} observations), model {w['model']}",
         f"budget       {w['walkers']} walkers x {w['steps']} steps for both samplers",
-        f"{'method':22} {'wall_s':>8} {'min ESS/s':>10} {'post_error':>10} recovered",
+        f"{'method':26} {'wall_s':>8} {'min ESS/s':>10} {'post_error':>10} recovered",
     ]
     for m in r["methods"]:
         ess = m.get("min_ess_per_s")
         lines.append(
-            f"{m['method']:22} {m['wall_s']:8.1f} "
+            f"{m['method']:26} {m['wall_s']:8.1f} "
             f"{(f'{ess:10.3f}' if ess is not None else '         -')} "
             f"{m['post_error']:10.2f} {'yes' if m['recovered'] else 'no'}"
         )
@@ -157,6 +157,15 @@ def peers_text(r: dict) -> str:
         lines.append(
             "ess_per_s_ratio_no_dominance_vs_lmfit  "
             f"{r['ess_per_s_ratio_no_dominance_vs_lmfit']:.2f}"
+        )
+    if r.get("surrogate"):
+        sur = r["surrogate"]
+        lines.append(
+            f"with --moves surrogate: ess_per_s_ratio_vs_lmfit  "
+            f"{sur['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
+            f"{'met' if sur['target_met'] else 'not met'}); sampling time only "
+            f"{sur['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
+            f"{sur['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
         )
     for kind, path in r.get("files", {}).items():
         lines.append(f"wrote {kind}: {path}")

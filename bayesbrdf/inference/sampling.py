@@ -303,42 +303,56 @@ def _open_backends(
     return [backend_class(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
 
 
-def _install_surrogates(
-    samplers: list, transitions: list, backends: list, pilot: int, noise: tuple | None
-) -> None:
-    """Give each ensemble's transition move the surrogate fitted to its pilot's second half.
+def _fit_steps(pilot: int) -> tuple[int, int]:
+    """The steps at which surrogates are fitted: the pilot's end, and once more a pilot later.
 
-    The surrogate is stored in the ensemble's backend group, and read back on resume.
+    The first fit sees the pilot's plain steps, walkers still spreading from their starting
+    balls, and can extrapolate poorly in directions they have not yet explored; the second
+    sees a pilot's worth of transitions, nearly independent draws. After it the kernel is
+    fixed (finite adaptation, at fixed steps: the chain stays ergodic for the posterior).
+    """
+    return pilot, 2 * pilot
+
+
+def _install_surrogates(
+    samplers: list, transitions: list, backends: list, step: int, pilot: int, noise
+) -> None:
+    """Give each ensemble's transition move the surrogate of the step-``step`` fit.
+
+    It is fitted to the draws of the last ``3 pilot / 4`` steps before ``step``, and stored in
+    the ensemble's backend group (with ``step``), from where a resumed run reads it back.
     """
     column, floor = noise if noise is not None else (None, 0.0)
     for sampler, move, backend in zip(samplers, transitions, backends, strict=True):
-        stored = _read_surrogate(backend) if backend is not None else None
+        stored = _read_surrogate(backend, step) if backend is not None else None
         if stored is not None:
             move.surrogate = stored or None
             continue
-        x = sampler.get_chain()[pilot // 2 : pilot]
-        lp = sampler.get_log_prob()[pilot // 2 : pilot]
+        x = sampler.get_chain()[step - 3 * pilot // 4 : step]
+        lp = sampler.get_log_prob()[step - 3 * pilot // 4 : step]
         move.surrogate = fit_surrogate(
             x.reshape(-1, x.shape[-1]), lp.reshape(-1), noise_column=column, floor=floor
         )
         if backend is not None:
             with backend.open("a") as f:
                 g = f[backend.name]
+                g.attrs["surrogate_step"] = step
                 g.attrs["surrogate_fitted"] = int(move.surrogate is not None)
                 if move.surrogate is not None:
                     for key, value in move.surrogate.to_arrays().items():
                         g.attrs[f"surrogate_{key}"] = value
 
 
-def _read_surrogate(backend) -> "QuadraticSurrogate | bool | None":
-    """The stored surrogate; False when the pilot had none; None when none was stored."""
+def _read_surrogate(backend, step: int) -> "QuadraticSurrogate | bool | None":
+    """The surrogate stored for ``step``; False when that fit had none; None if not stored."""
     with backend.open("r") as f:
         attrs = f[backend.name].attrs
-        if "surrogate_fitted" not in attrs:
+        if int(attrs.get("surrogate_step", -1)) != step:
             return None
         if not int(attrs["surrogate_fitted"]):
             return False
-        keys = [k for k in attrs if k.startswith("surrogate_") and k != "surrogate_fitted"]
+        meta = ("surrogate_fitted", "surrogate_step")
+        keys = [k for k in attrs if k.startswith("surrogate_") and k not in meta]
         arrays = {k.removeprefix("surrogate_"): attrs[k] for k in keys}
         return QuadraticSurrogate.from_arrays(arrays)
 
@@ -442,7 +456,8 @@ def run_ensembles(
         The move set (:mod:`bayesbrdf.inference.moves`).
     pilot : int, default :data:`DEFAULT_PILOT`
         ``moves="surrogate"``: plain steps before each ensemble's surrogate is fitted to the
-        second half of them; they are all burn-in.
+        last three quarters of them; they are all burn-in. The surrogate is fitted once more
+        at step ``2 pilot``, to the transitions since (:func:`_fit_steps`).
     noise : (int, float), optional
         ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
         surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
@@ -526,8 +541,10 @@ def run_ensembles(
     thresholds = {"min_ess": min_ess, "max_nested_rhat": max_nested_rhat}
     thresholds["min_burn"] = pilot if surrogate else 0
     done = min(s.iteration for s in samplers)
-    if surrogate and done >= pilot:
-        _install_surrogates(samplers, transitions, backends, pilot, noise)
+    fit_steps = _fit_steps(pilot) if surrogate else ()
+    if any(t <= done for t in fit_steps):
+        last = max(t for t in fit_steps if t <= done)
+        _install_surrogates(samplers, transitions, backends, last, pilot, noise)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -539,8 +556,7 @@ def run_ensembles(
     try:
         while done < max_steps and not (check is not None and check.converged):
             target = min(max_steps, (done // chunk + 1) * chunk)
-            if surrogate and done < pilot:
-                target = min(target, pilot)
+            target = min([target, *(t for t in fit_steps if t > done)])
             jobs = {
                 k: functools.partial(
                     sampler.run_mcmc,
@@ -561,10 +577,10 @@ def run_ensembles(
             if bar is not None:
                 bar.update(target - done)
             done = target
-            if surrogate and done == pilot:
-                _install_surrogates(samplers, transitions, backends, pilot, noise)
+            if done in fit_steps:
+                _install_surrogates(samplers, transitions, backends, done, pilot, noise)
             if done % chunk and done < max_steps:
-                continue  # the pilot's end, not a check point
+                continue  # a surrogate fit, not a check point
             check = _check(samplers, names, ensemble, **thresholds)
             if bar is not None:
                 diag = check.diagnostics

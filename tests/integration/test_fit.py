@@ -176,3 +176,42 @@ def test_output_directory_must_exist(tmp_path, capsys):
     )
     assert code == 2
     assert "does not exist" in _one_error_line(err)
+
+
+def test_quick_fit_with_surrogate_moves_recovers_the_truth(quick_run, tmp_path, capsys):
+    from bayesbrdf.inference.results import read_run, run_info
+    from bayesbrdf.synthetic import preset_truth
+
+    out = tmp_path / "sur.nc"
+    code, stdout, err = _run(
+        capsys,
+        ["fit", "synthetic:metal-diffraction", "--model", "lambert+ggx+diffraction", "--quick",
+         "--seed", "3", "--moves", "surrogate", "--out", str(out), "--json"],
+    )  # fmt: skip
+    assert code == 0, err
+    s = json.loads(stdout)
+    truth = preset_truth("metal-diffraction")["parameters"]
+    for name, value in truth.items():
+        p = s["parameters"][name]
+        assert abs(p["mean"] - value) < 4 * p["sd"], (name, p, value)
+    info = run_info(read_run(out))["sampling"]
+    assert info["move_set"] == "surrogate" and info["burn"] >= info["pilot"] == 100
+    assert all(e["fitted"] and e["transition_acceptance"] > 0.2 for e in info["surrogates"])
+    # Fewer kept steps (the pilot is burn-in) and still more effective samples than the
+    # default's quick run: quick mode is too short for more (see bench peers).
+    default = quick_run[1]["parameters"]
+    assert min(s["parameters"][n]["ess_bulk"] for n in truth) > min(
+        default[n]["ess_bulk"] for n in truth
+    )
+
+
+def test_surrogate_moves_need_more_steps_than_the_pilot(tmp_path, capsys):
+    out = tmp_path / "r.nc"
+    code, _, err = _run(
+        capsys,
+        ["fit", "synthetic:metal-no-diffraction", *CHEAP, "--moves", "surrogate",
+         "--max-steps", "100", "--out", str(out)],
+    )  # fmt: skip
+    assert code == 2
+    assert "--max-steps above its pilot of 100 steps" in _one_error_line(err)
+    assert not out.exists()

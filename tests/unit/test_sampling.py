@@ -358,6 +358,7 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
     with h5py.File(path, "r") as f:
         assert f.attrs["moves"] == "surrogate"
         assert f["ensemble_0"].attrs["surrogate_fitted"] == 1
+        assert f["ensemble_0"].attrs["surrogate_step"] == 60  # refitted at 2 x pilot
     assert first.n_steps == 70
     resumed = run_ensembles(
         gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True, **settings
