@@ -9,7 +9,10 @@ How a run goes:
    :data:`MOVES`: differential evolution (``DEMove``, weight 0.8: efficient on correlated,
    roughly Gaussian posteriors such as the BRDF models' amplitude-roughness trade-offs) and the
    affine-invariant stretch move (``StretchMove``, weight 0.2: robust, and it keeps walkers
-   moving when DE's difference vectors are poorly scaled).
+   moving when DE's difference vectors are poorly scaled). With ``moves="surrogate"`` the
+   ensembles make ``pilot`` such steps, then fit a surrogate of the log posterior to them
+   (again at ``2 pilot``, then fixed), and 80 % of the later steps are exact surrogate
+   transitions (:mod:`bayesbrdf.inference.moves`); burn-in is then at least ``pilot``.
 3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
    steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
    into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
