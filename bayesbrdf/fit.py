@@ -169,8 +169,9 @@ def fit_table(
         raise BadInput(f"unknown move set {options.moves!r}; valid: {', '.join(MOVE_SETS)}")
     if options.moves == "surrogate" and options.max_steps <= DEFAULT_PILOT:
         raise BadInput(
-            f"--moves surrogate needs --max-steps above its pilot of {DEFAULT_PILOT} steps, "
-            f"got {options.max_steps}"
+            f"--moves surrogate needs more steps than its pilot of {DEFAULT_PILOT}; this fit "
+            f"has max_steps = {options.max_steps} (from --max-steps or --quick): raise it or "
+            "use the default moves"
         )
     reduced = reduce_table(table)
     _check_channels(reduced, name)

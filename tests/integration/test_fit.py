@@ -213,5 +213,5 @@ def test_surrogate_moves_need_more_steps_than_the_pilot(tmp_path, capsys):
          "--max-steps", "100", "--out", str(out)],
     )  # fmt: skip
     assert code == 2
-    assert "--max-steps above its pilot of 100 steps" in _one_error_line(err)
+    assert "more steps than its pilot of 100; this fit has max_steps = 100" in _one_error_line(err)
     assert not out.exists()
