@@ -13,6 +13,8 @@ Resumable: datasets already in results/calibration.csv are skipped.
 
     .venv/bin/python scripts/calibration.py --n 40 --jobs 2   # the full tier (hours on 2 cores)
     .venv/bin/python scripts/calibration.py --n 4 --quick     # a smoke run
+    .venv/bin/python scripts/calibration.py --betas 1 --moves surrogate \
+        --out results/surrogate_moves                        # the surrogate moves, β = 1
 
 With ``--jobs N`` the fits run in N single-threaded worker processes
 (:class:`bayesbrdf.executors.LocalPool`); this process writes the files as fits finish.
@@ -64,11 +66,11 @@ def draw_truth(i: int) -> dict:
     }
 
 
-def fit_one(i: int, beta: float, quick: bool) -> list[dict]:
+def fit_one(i: int, beta: float, quick: bool, moves: str = "de-stretch") -> list[dict]:
     """Fit dataset ``i`` with dominance weight ``beta``; one row per physical parameter."""
     truth = draw_truth(i)
     table = table_from_truth(truth)
-    options = FitOptions(seed=i, det_prior_weight=beta)
+    options = FitOptions(seed=i, det_prior_weight=beta, moves=moves)
     if quick:
         options = with_quick(options)
     t0 = time.perf_counter()
@@ -136,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="quick fits (a smoke run)")
     ap.add_argument("--out", default=str(ROOT / "results"), help="output folder")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    ap.add_argument("--moves", default="de-stretch", help="the fits' move set (default de-stretch)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,12 +162,14 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.jobs <= 1:
         for i, beta in todo:
-            record(i, beta, fit_one(i, beta, args.quick))
+            record(i, beta, fit_one(i, beta, args.quick, args.moves))
         return 0
     from bayesbrdf.executors import LocalPool
 
     with LocalPool(args.jobs) as pool:
-        futures = {pool.submit(fit_one, i, beta, args.quick): (i, beta) for i, beta in todo}
+        futures = {
+            pool.submit(fit_one, i, beta, args.quick, args.moves): (i, beta) for i, beta in todo
+        }
         for fut in pool.as_completed(futures):
             record(*futures[fut], fut.result())
     return 0
