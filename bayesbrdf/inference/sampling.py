@@ -260,6 +260,7 @@ def _open_backends(
     shape: tuple[int, int, int],
     chunk: int,
     moves: str,
+    pilot: int,
 ) -> list:
     """One emcee HDFBackend per ensemble, in one file (module docstring)."""
     import h5py
@@ -267,6 +268,8 @@ def _open_backends(
     path = Path(path)
     k_ens, n_walk, n_dim = shape
     expected = {"seed": seed, "n_ensembles": k_ens, "n_walkers": n_walk, "n_dim": n_dim}
+    if moves == "surrogate":
+        expected["pilot"] = pilot
     if resume:
         if not path.is_file():
             raise BadInput(f"cannot resume: backend file {path} does not exist; run without resume")
@@ -510,8 +513,9 @@ def run_ensembles(
     backends: list = [None] * k_ens
     if backend is not None:
         backends = _open_backends(
-            backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk, moves=moves
-        )
+            backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk, moves=moves,
+            pilot=pilot,
+        )  # fmt: skip
     samplers, transitions = [], []
     children = np.random.SeedSequence(int(seed)).spawn(k_ens)
     for k in range(k_ens):

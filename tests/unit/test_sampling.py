@@ -365,6 +365,11 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
     )
     np.testing.assert_array_equal(resumed.chains, full.chains)
     np.testing.assert_array_equal(resumed.lp, full.lp)
+    with pytest.raises(BadInput, match="pilot = 30, this run has pilot = 40"):
+        run_ensembles(
+            gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
+            **{**settings, "pilot": 40},
+        )  # fmt: skip
     with pytest.raises(BadInput, match="moves = surrogate, this run has moves = de-stretch"):
         run_ensembles(
             gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
