@@ -22,8 +22,8 @@ The same model and data, fitted three ways in one run:
     the kind of posterior lmfit samples).
 (d) **bayesbrdf, surrogate moves** — the same ``fit`` with ``--moves surrogate``
     (``bayesbrdf_fit_surrogate``, :mod:`bayesbrdf.inference.moves`): a pilot of 100 plain
-    steps (all burn-in), then exact surrogate transitions. Run when the budget exceeds the
-    pilot.
+    steps, then exact surrogate transitions (the first 200 steps are burn-in). Run when the
+    budget exceeds the pilot.
 
 Both samplers get the same number of walkers (E·W for lmfit) and the same fixed number of
 steps (``fit``'s early stop is switched off with ``min_ess = inf``), and both are judged by the

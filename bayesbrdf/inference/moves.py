@@ -39,7 +39,7 @@ MOVE_SETS = ("de-stretch", "surrogate")
 TRANSITION_WEIGHT = 0.8
 #: DE + stretch steps on the surrogate per transition.
 INNER_STEPS = 40
-#: Plain steps before the surrogate is fitted to their last three quarters (all burn-in).
+#: Plain steps before the surrogate is fitted to their last three quarters.
 DEFAULT_PILOT = 100
 
 

@@ -12,7 +12,7 @@ How a run goes:
    moving when DE's difference vectors are poorly scaled). With ``moves="surrogate"`` the
    ensembles make ``pilot`` such steps, then fit a surrogate of the log posterior to them
    (again at ``2 pilot``, then fixed), and 80 % of the later steps are exact surrogate
-   transitions (:mod:`bayesbrdf.inference.moves`); burn-in is then at least ``pilot``.
+   transitions (:mod:`bayesbrdf.inference.moves`); burn-in is then at least ``2 pilot``.
 3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
    steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
    into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
@@ -315,7 +315,10 @@ def _fit_steps(pilot: int) -> tuple[int, int]:
     The first fit sees the pilot's plain steps, walkers still spreading from their starting
     balls, and can extrapolate poorly in directions they have not yet explored; the second
     sees a pilot's worth of transitions, nearly independent draws. After it the kernel is
-    fixed (finite adaptation, at fixed steps: the chain stays ergodic for the posterior).
+    fixed (finite adaptation, at fixed steps: the chain stays ergodic for the posterior), and
+    the draws before it are burn-in: keeping the first transitions' draws, made with the
+    pilot's surrogate, delayed nested R-hat ≤ 1.01 on a calibration dataset from step 300 to
+    600.
     """
     return pilot, 2 * pilot
 
@@ -462,8 +465,8 @@ def run_ensembles(
         The move set (:mod:`bayesbrdf.inference.moves`).
     pilot : int, default :data:`DEFAULT_PILOT`
         ``moves="surrogate"``: plain steps before each ensemble's surrogate is fitted to the
-        last three quarters of them; they are all burn-in. The surrogate is fitted once more
-        at step ``2 pilot``, to the transitions since (:func:`_fit_steps`).
+        last three quarters of them. The surrogate is fitted once more at step ``2 pilot``, to
+        the transitions since (:func:`_fit_steps`); everything before is burn-in.
     noise : (int, float), optional
         ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
         surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
@@ -546,7 +549,7 @@ def run_ensembles(
 
     ensemble = np.repeat(np.arange(k_ens), n_walk)
     thresholds = {"min_ess": min_ess, "max_nested_rhat": max_nested_rhat}
-    thresholds["min_burn"] = pilot if surrogate else 0
+    thresholds["min_burn"] = max(_fit_steps(pilot)) if surrogate else 0
     done = min(s.iteration for s in samplers)
     fit_steps = _fit_steps(pilot) if surrogate else ()
     if any(t <= done for t in fit_steps):

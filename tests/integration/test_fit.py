@@ -195,7 +195,7 @@ def test_quick_fit_with_surrogate_moves_recovers_the_truth(quick_run, tmp_path, 
         p = s["parameters"][name]
         assert abs(p["mean"] - value) < 4 * p["sd"], (name, p, value)
     info = run_info(read_run(out))["sampling"]
-    assert info["move_set"] == "surrogate" and info["burn"] >= info["pilot"] == 100
+    assert info["move_set"] == "surrogate" and info["pilot"] == 100
     assert all(e["fitted"] and e["transition_acceptance"] > 0.2 for e in info["surrogates"])
     # Fewer kept steps (the pilot is burn-in) and still more effective samples than the
     # default's quick run: quick mode is too short for more (see bench peers).

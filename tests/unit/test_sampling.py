@@ -311,7 +311,7 @@ def test_surrogate_moves_sample_the_exact_posterior(noise):
         gaussian_and_scale, _starts3(), seed=5, max_steps=1500, chunk=100, min_ess=4000,
         names=["a", "b", "s"], moves="surrogate", noise=noise,
     )  # fmt: skip
-    assert r.converged is True and r.burn >= 100
+    assert r.converged is True and r.burn >= 200  # the pilot and the first transitions
     x = r.chains.reshape(-1, 3)
     sigma = np.exp(x[:, 2])
     ess = np.array([r.diagnostics["parameters"][n]["ess_bulk"] for n in "abs"])
