@@ -17,8 +17,10 @@ one typical ``v`` gives the form used then (``u`` over the other coordinates, ``
     log p(z) ≈ a · B(u) + b · B(u) / (e^{2s} + v) + c1 s + c2 log(e^{2s} + v) + c3 e^{2s},
 
 linear in its coefficients, so it is fitted by least squares. On the synthetic
-metal-diffraction posterior (12 parameters) the quadratic leaves an RMS error of 0.8 nats over
-the pilot draws, this form 0.07.
+metal-diffraction posterior (12 parameters; all points evaluated in 300 plain steps) the
+quadratic leaves an RMS error of 0.8 nats, this form 0.07; refitted from the first transitions
+(:mod:`bayesbrdf.inference.sampling`), its error over a fit's kept draws has an sd of
+0.001-0.007 nats.
 
 Outside a box around the pilot draws (their range, widened by the range on each side) the
 surrogate is ``-inf``, so that proposals drawn from it stay where it was fitted.
