@@ -36,7 +36,7 @@ time: for ``fit`` its whole wall time (reduction, derivative test, MAP, sampling
 lmfit only the emcee call (its least-squares start and numpy set-up are reported apart), which
 favours lmfit. ``ess_per_s_ratio_vs_lmfit`` = bayesbrdf's minimum over the physical
 parameters of ESS/s divided by lmfit-emcee's (default moves); the target is >= 10.
-``ess_per_s_ratio_surrogate_vs_lmfit`` is the same for (d).
+``surrogate.ess_per_s_ratio_vs_lmfit`` is the same for (d).
 
 Posterior differences, stated: lmfit's priors are uniform in the natural parameters inside
 the same ranges (bayesbrdf's are log-uniform for scales) and its noise model is one σ

@@ -35,6 +35,7 @@ import numpy as np
 
 from bayesbrdf.atomic import atomic_path
 from bayesbrdf.fit import FitOptions, fit_table, run_summary, with_quick
+from bayesbrdf.inference.moves import MOVE_SETS
 from bayesbrdf.model import ModelSpec
 from bayesbrdf.synthetic import table_from_truth
 
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="quick fits (a smoke run)")
     ap.add_argument("--out", default=str(ROOT / "results"), help="output folder")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    ap.add_argument("--moves", default="de-stretch", help="the fits' move set (default de-stretch)")
+    ap.add_argument("--moves", choices=MOVE_SETS, default="de-stretch", help="the fits' move set")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ HELP = "sample the posterior of a model for one source and save it as a NetCDF r
 
 def add_fit_options(parser: argparse.ArgumentParser) -> None:
     """Sampling options shared by ``fit``, ``wavelength`` and ``batch``."""
+    from bayesbrdf.inference.moves import MOVE_SETS
     from bayesbrdf.posterior import LIKELIHOODS
 
     g = parser.add_argument_group("sampling")
@@ -47,7 +48,7 @@ def add_fit_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--phi-samples", type=int, default=4, metavar="K", help="K for quadrature")
     g.add_argument(
         "--moves",
-        choices=("de-stretch", "surrogate"),
+        choices=MOVE_SETS,
         default="de-stretch",
         help="emcee moves: DE + stretch (default), or surrogate transitions after a pilot "
         "(exact; several times the effective samples per step)",
