@@ -375,7 +375,8 @@ def _surrogate_info(move, chains: np.ndarray, lp: np.ndarray) -> dict:
     sur = move.surrogate
     info: dict = {"fitted": sur is not None}
     if sur is not None:
-        info.update(rms_fit=float(sur.rms), n_points=int(sur.n_points))
+        form = "noise" if sur.noise_column >= 0 else "quadratic"
+        info.update(form=form, rms_fit=float(sur.rms), n_points=int(sur.n_points))
         error = sur(chains.reshape(-1, chains.shape[-1])) - lp.reshape(-1)
         error = error[np.isfinite(error)]
         info["error_sd"] = float(np.std(error)) if error.size else None

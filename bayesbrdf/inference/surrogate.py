@@ -22,6 +22,11 @@ quadratic leaves an RMS error of 0.8 nats, this form 0.07; refitted from the fir
 (:mod:`bayesbrdf.inference.sampling`), its error over a fit's kept draws has an sd of
 0.001-0.007 nats.
 
+When a pilot has too few distinct draws for this form (it has about twice the quadratic's
+coefficients, and a short run with a low acceptance may not reach
+:data:`MIN_POINTS_PER_COEF` draws per coefficient), the plain quadratic in all coordinates is
+fitted instead: a worse surrogate costs acceptance, not correctness.
+
 Outside a box around the pilot draws (their range, widened by the range on each side) the
 surrogate is ``-inf``, so that proposals drawn from it stay where it was fitted.
 """
@@ -145,8 +150,10 @@ def fit_surrogate(
     Returns
     -------
     QuadraticSurrogate or None
-        None when there are too few distinct finite draws for the coefficients
-        (:data:`MIN_POINTS_PER_COEF` per coefficient) or their covariance is singular.
+        With ``noise_column``, the plain quadratic (``noise_column == -1``) when there are too
+        few draws for the noise form (module docstring). None when there are too few distinct
+        finite draws even for the quadratic (:data:`MIN_POINTS_PER_COEF` per coefficient) or
+        their covariance is singular.
     """
     z = np.asarray(z, dtype=float)
     lp = np.asarray(lp, dtype=float)
@@ -160,12 +167,13 @@ def fit_surrogate(
     z, lp = z[keep], lp[keep]
     n, n_dim = z.shape
     col = -1 if noise_column is None else int(noise_column)
+    if col >= 0 and n < MIN_POINTS_PER_COEF * _n_coefficients(n_dim, col):
+        col = -1
+    if n < MIN_POINTS_PER_COEF * _n_coefficients(n_dim, col):
+        return None
     cols = [i for i in range(n_dim) if i != col]
     q = len(cols)
     n_basis = 1 + q + q * (q + 1) // 2
-    n_coef = n_basis * (2 if col >= 0 else 1) + (3 if col >= 0 else 0)
-    if n < MIN_POINTS_PER_COEF * n_coef:
-        return None
     mean = z.mean(axis=0)
     try:
         whiten = np.linalg.inv(np.linalg.cholesky(np.cov(z[:, cols].T).reshape(q, q)))
@@ -191,12 +199,19 @@ def fit_surrogate(
         quad=quad,
         extra=np.asarray(extra, dtype=float),
         noise_column=col,
-        floor=float(floor),
+        floor=float(floor) if col >= 0 else 0.0,
         low=z.min(axis=0) - span,
         high=z.max(axis=0) + span,
         rms=rms,
         n_points=n,
     )
+
+
+def _n_coefficients(n_dim: int, noise_column: int) -> int:
+    """Coefficients in ``n_dim`` coordinates (the noise form if ``noise_column >= 0``)."""
+    q = n_dim - (noise_column >= 0)
+    n_basis = 1 + q + q * (q + 1) // 2
+    return 2 * n_basis + 3 if noise_column >= 0 else n_basis
 
 
 def _form(c: np.ndarray, q: int) -> np.ndarray:

@@ -92,3 +92,16 @@ def test_repeats_non_finite_and_far_draws_are_left_out():
 def test_too_few_draws_give_no_surrogate(n):
     z = _points(n)
     assert fit_surrogate(z, quadratic(z) if n else np.empty(0)) is None
+
+
+def test_too_few_draws_for_the_noise_form_fall_back_to_the_quadratic():
+    # 3 coordinates: the noise form has 2 * 6 + 3 = 15 coefficients (45 draws needed), the
+    # quadratic in all three 10 (30 draws): 40 draws fit the quadratic.
+    z = _points(40)
+    z[:, 2] = np.log(0.2) + 0.5 * RNG.normal(size=40)
+    sur = fit_surrogate(z, noise_form(z), noise_column=2, floor=0.04)
+    assert sur is not None and sur.noise_column == -1 and sur.floor == 0.0
+    assert sur.n_points == 40 and np.isfinite(sur(z)).all()
+    enough = _points(60)
+    enough[:, 2] = np.log(0.2) + 0.5 * RNG.normal(size=60)
+    assert fit_surrogate(enough, noise_form(enough), noise_column=2, floor=0.04).noise_column == 2
