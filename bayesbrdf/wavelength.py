@@ -39,7 +39,7 @@ never loses by a bad local optimum that another hypothesis has already escaped. 
 compete with the prior draws for the ``n_map_starts`` local optimisations: a seed is optimised
 only if it is among the best candidates.) H_free's per-channel lobes make its posterior
 multi-modal channel by channel, where H_λ's and H_0's MAPs can be no help (on
-wavelength-inconsistent both have no lobe at all): :func:`~bayesbrdf.fit.fit_table` gives it
+wavelength-inconsistent both have no lobe at all): :func:`~bayesbrdf.fitting.fit_table` gives it
 ``n_map_starts_free`` local optimisations (16; 2 in quick mode) and block restarts, one
 channel's parameters at a time.
 """
@@ -51,18 +51,18 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bayesbrdf.dettest import (
+from bayesbrdf.core.errors import BadInput, WorkFailed
+from bayesbrdf.core.table import BRDFTable
+from bayesbrdf.dettest.derivatives import (
     AUTO_MIN_CELLS,
     AUTO_MIN_DELTA,
     AUTO_MIN_PRIOR,
     DetTest,
     n_diffraction_cells,
 )
-from bayesbrdf.errors import BadInput, WorkFailed
-from bayesbrdf.fit import FitOptions, FitOutput, fit_table
-from bayesbrdf.io.table import BRDFTable
-from bayesbrdf.model import ModelSpec, parse_spectral
+from bayesbrdf.fitting import FitOptions, FitOutput, fit_table
 from bayesbrdf.physics.lobes import channel_wavelengths, f_coordinate
+from bayesbrdf.physics.model import ModelSpec, parse_spectral
 from bayesbrdf.physics.psd import psd_2015
 from bayesbrdf.physics.spectral import band_weights, normalised_band_weights
 
@@ -408,7 +408,7 @@ def nesting_warnings(
 def diffraction_cells(det: DetTest) -> np.ndarray:
     """(90, 90, 3) bool: cells where diffraction shapes channel c (π > 0.9, Δ > 0.3, valid).
 
-    The per-channel version of :func:`bayesbrdf.dettest.n_diffraction_cells`' cells.
+    The per-channel version of :func:`bayesbrdf.dettest.derivatives.n_diffraction_cells`' cells.
     """
     return det.valid & (det.prior > AUTO_MIN_PRIOR) & (det.delta > AUTO_MIN_DELTA)[..., None]
 
@@ -557,7 +557,7 @@ def ratio_summary(fits: Mapping[str, FitOutput]) -> tuple[dict, dict | None]:
 
 @dataclass
 class FigureData:
-    """What :func:`bayesbrdf.plots.plot_wavelength` draws for one source.
+    """What :func:`bayesbrdf.plots.domain.plot_wavelength` draws for one source.
 
     Attributes
     ----------
@@ -711,7 +711,7 @@ class WavelengthResult:
     summary : dict
         The JSON document of ``bayesbrdf wavelength`` (DESIGN §8 keys and more).
     fits : dict
-        Hypothesis -> :class:`bayesbrdf.fit.FitOutput`.
+        Hypothesis -> :class:`bayesbrdf.fitting.FitOutput`.
     figure : FigureData
         The data of figure 2(a).
     """

@@ -17,7 +17,7 @@ Resumable: datasets already in results/calibration.csv are skipped.
         --out results/surrogate_moves                        # the surrogate moves, β = 1
 
 With ``--jobs N`` the fits run in N single-threaded worker processes
-(:class:`bayesbrdf.executors.LocalPool`); this process writes the files as fits finish.
+(:class:`bayesbrdf.batch.executors.LocalPool`); this process writes the files as fits finish.
 
 Parameter distribution (model lambert+ggx+diffraction, Schlick, height-correlated,
 effective wavelengths): kd_c ~ U(0.01, 0.3); alpha ~ logU(0.03, 0.3); ks ~ logU(0.3, 3);
@@ -33,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
-from bayesbrdf.fit import FitOptions, fit_table, run_summary, with_quick
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.fitting import FitOptions, fit_table, run_summary, with_quick
 from bayesbrdf.inference.moves import MOVE_SETS
-from bayesbrdf.model import ModelSpec
-from bayesbrdf.synthetic import table_from_truth
+from bayesbrdf.io.synthetic import table_from_truth
+from bayesbrdf.physics.model import ModelSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = "lambert+ggx+diffraction"
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         for i, beta in todo:
             record(i, beta, fit_one(i, beta, args.quick, args.moves))
         return 0
-    from bayesbrdf.executors import LocalPool
+    from bayesbrdf.batch.executors import LocalPool
 
     with LocalPool(args.jobs) as pool:
         futures = {

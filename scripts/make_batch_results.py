@@ -1,6 +1,6 @@
 """Batch results for the README: ``.venv/bin/python scripts/make_batch_results.py``.
 
-Runs two batches through :func:`bayesbrdf.batch.run_batch` (the code behind ``bayesbrdf
+Runs two batches through :func:`bayesbrdf.batch.tasks.run_batch` (the code behind ``bayesbrdf
 batch``) and writes, under ``results/``:
 
 - ``synthetic_suite.csv`` and ``synthetic_suite.md``: recovery on every synthetic preset,
@@ -54,19 +54,19 @@ def _mode_line(full: bool) -> str:
 
 
 def _options(full: bool):
-    from bayesbrdf.fit import FitOptions, with_quick
+    from bayesbrdf.fitting import FitOptions, with_quick
 
     return FitOptions(seed=0) if full else with_quick(FitOptions(seed=0))
 
 
 def _executor(args, n_tasks: int):
-    from bayesbrdf.executors import make_executor
+    from bayesbrdf.batch.executors import make_executor
 
     return make_executor(args.jobs, args.scheduler, n_tasks)
 
 
 def _batch(tasks, out: Path, args, label: str):
-    from bayesbrdf.batch import run_batch
+    from bayesbrdf.batch.tasks import run_batch
 
     out.mkdir(parents=True, exist_ok=True)
     with _executor(args, len(tasks)) as executor:
@@ -86,7 +86,7 @@ def _batch(tasks, out: Path, args, label: str):
 
 
 def _write(path: Path, comments: list[str], columns: list[str], rows: list[dict]) -> None:
-    from bayesbrdf.atomic import atomic_path
+    from bayesbrdf.core.atomic import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         for comment in comments:
@@ -117,8 +117,8 @@ def _facts(out: Path) -> dict:
 
 
 def synthetic_suite(args) -> None:
-    from bayesbrdf.batch import make_tasks, read_summary
-    from bayesbrdf.synthetic import PRESETS
+    from bayesbrdf.batch.tasks import make_tasks, read_summary
+    from bayesbrdf.io.synthetic import PRESETS
 
     options = _options(args.full)
     tasks = []
@@ -187,7 +187,7 @@ def synthetic_suite(args) -> None:
             f"{max(abs(r['z']) for r in rs):.1f} | {rs[0]['converged']} | {rs[0]['n_steps']} | "
             f"{rs[0]['wall_s']} |"
         )
-    from bayesbrdf.atomic import atomic_path
+    from bayesbrdf.core.atomic import atomic_path
 
     with atomic_path(RESULTS / "synthetic_suite.md") as tmp:
         tmp.write_text("\n".join(md) + "\n", encoding="utf-8")
@@ -198,9 +198,9 @@ def synthetic_suite(args) -> None:
 
 
 def nbrdf_summary(args) -> None:
-    from bayesbrdf.batch import SourceOptions, expand_sources, make_tasks, read_summary
+    from bayesbrdf.batch.tasks import SourceOptions, expand_sources, make_tasks, read_summary
     from bayesbrdf.io.nbrdf import nbrdf_weights_path
-    from bayesbrdf.model import ModelSpec
+    from bayesbrdf.physics.model import ModelSpec
 
     klass = {f"nbrdf:{m}": c for c, ms in NBRDF_MATERIALS.items() for m in ms}
     weights = str(nbrdf_weights_path(None).resolve())

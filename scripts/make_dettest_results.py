@@ -24,16 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
-from bayesbrdf.dettest import run_dettest
-from bayesbrdf.geometry import bin_angles, both_above_horizon
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.table import CHANNELS, BRDFTable
+from bayesbrdf.dettest.derivatives import run_dettest
 from bayesbrdf.io.nbrdf import nbrdf_names, nbrdf_weights_path
 from bayesbrdf.io.sources import open_source
-from bayesbrdf.io.table import CHANNELS, BRDFTable
+from bayesbrdf.io.synthetic import PRESETS
+from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
 from bayesbrdf.physics.lobes import evaluate_components
-from bayesbrdf.plots import plot_dettest
-from bayesbrdf.reduce import reduce_table
-from bayesbrdf.synthetic import PRESETS
+from bayesbrdf.plots.domain import plot_dettest
+from bayesbrdf.reduction import reduce_table
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG1_MATERIALS = (

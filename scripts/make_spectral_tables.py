@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.bench_exact import camera_d65_density
+from bayesbrdf.bench.exact import camera_d65_density
 
 DATA = Path(__file__).resolve().parent.parent / "bayesbrdf" / "physics" / "data"
 RANGE_NM = (380.0, 780.0)

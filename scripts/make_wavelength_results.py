@@ -27,11 +27,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from bayesbrdf.atomic import atomic_path
-from bayesbrdf.fit import FitOptions, with_quick
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.fitting import FitOptions, with_quick
 from bayesbrdf.io.sources import open_source
-from bayesbrdf.model import ModelSpec
-from bayesbrdf.plots import plot_wavelength
+from bayesbrdf.physics.model import ModelSpec
+from bayesbrdf.plots.domain import plot_wavelength
 from bayesbrdf.wavelength import QUICK_MAX_STEPS, wavelength_test
 
 ROOT = Path(__file__).resolve().parents[1]

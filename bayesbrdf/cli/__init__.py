@@ -15,7 +15,7 @@ import importlib
 import sys
 
 from bayesbrdf import __version__
-from bayesbrdf.errors import BadInput, WorkFailed
+from bayesbrdf.core.errors import BadInput, WorkFailed
 
 __all__ = ["COMMANDS", "main"]
 

@@ -3,12 +3,12 @@
 import argparse
 from typing import TYPE_CHECKING
 
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.table import BRDFTable
 from bayesbrdf.io.sources import open_source
-from bayesbrdf.io.table import BRDFTable
 
 if TYPE_CHECKING:
-    from bayesbrdf.model import ModelSpec
+    from bayesbrdf.physics.model import ModelSpec
 
 __all__ = [
     "SOURCE_HELP",
@@ -79,7 +79,7 @@ def add_model_arguments(
     or None when absent (argparse would append to a default list; the command applies
     ``default_model`` itself).
     """
-    from bayesbrdf.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
+    from bayesbrdf.physics.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
 
     g = parser.add_argument_group("model")
     g.add_argument(
@@ -111,8 +111,8 @@ def add_model_arguments(
 
 
 def model_from_args(args: argparse.Namespace) -> "ModelSpec":
-    """The :class:`~bayesbrdf.model.ModelSpec` that :func:`add_model_arguments` describes."""
-    from bayesbrdf.model import ModelSpec
+    """The :class:`~bayesbrdf.physics.model.ModelSpec` :func:`add_model_arguments` describes."""
+    from bayesbrdf.physics.model import ModelSpec
 
     options = {
         "fresnel": args.fresnel,

@@ -2,7 +2,7 @@
 
 Everything is checked before ``DIR`` is created: the models and fit options, the sources (each
 must match something), the scheduler (reached with a short timeout). Then
-:func:`bayesbrdf.batch.run_batch` fits every (source, model) pair that has no complete run in
+:func:`bayesbrdf.batch.tasks.run_batch` fits every (source, model) pair that has no complete run in
 ``DIR`` yet. Exit 0 when every task is done, 1 when some failed (the last line says how many
 and points to ``errors.csv``), 2 for bad input (nothing written), 130 when interrupted
 (SIGINT or SIGTERM; the finished runs stay).
@@ -20,7 +20,7 @@ from pathlib import Path
 from bayesbrdf.cli.args import add_model_arguments, model_from_args
 from bayesbrdf.cli.fit import add_fit_options, fit_options_from_args
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = ["DEFAULT_MODEL", "HELP", "add_arguments", "run"]
 
@@ -111,7 +111,7 @@ def _wavelength_setup(args: argparse.Namespace, specs: list, options):
 
 
 def _source_options(args: argparse.Namespace, sources: list[str]):
-    from bayesbrdf.batch import SourceOptions
+    from bayesbrdf.batch.tasks import SourceOptions
     from bayesbrdf.io.nbrdf import nbrdf_weights_path
 
     noise = args.synthetic_noise
@@ -157,8 +157,8 @@ def _sigterm_interrupts():
 
 def run(args: argparse.Namespace) -> int:
     """Check everything, create DIR, run the batch, report; return the exit code."""
-    from bayesbrdf.batch import expand_sources, make_tasks, run_batch
-    from bayesbrdf.executors import make_executor
+    from bayesbrdf.batch.executors import make_executor
+    from bayesbrdf.batch.tasks import expand_sources, make_tasks, run_batch
 
     specs = _specs(args)
     options = fit_options_from_args(args)

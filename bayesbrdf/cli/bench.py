@@ -1,12 +1,12 @@
 """``bayesbrdf bench likelihood | accuracy | peers [--quick]``: the benchmarks of DESIGN §8–§9.
 
 - ``likelihood``: ns per point of the compiled model + Gaussian log-likelihood
-  (:func:`bayesbrdf.bench.bench_likelihood`).
+  (:func:`bayesbrdf.bench.likelihood.bench_likelihood`).
 - ``accuracy``: each knob of DESIGN §9 swept on synthetic data with known truth: wall time,
-  prediction error, posterior error, coverage (:func:`bayesbrdf.bench_accuracy.bench_accuracy`);
+  prediction error, posterior error, coverage (:func:`bayesbrdf.bench.accuracy.bench_accuracy`);
   ``--out DIR`` writes ``accuracy_vs_time.csv``, ``.png`` and ``.json``.
 - ``peers``: the same model and data fitted by least squares, by lmfit-emcee and by ``fit``
-  (:func:`bayesbrdf.bench_peers.bench_peers`); ``--out DIR`` writes ``peers.csv`` and
+  (:func:`bayesbrdf.bench.peers.bench_peers`); ``--out DIR`` writes ``peers.csv`` and
   ``peers.json``.
 """
 
@@ -15,7 +15,7 @@ import shlex
 import sys
 
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = [
     "BENCHMARKS",
@@ -192,8 +192,8 @@ def _write_json(out: str | None, name: str, result: dict) -> None:
     import json
     from pathlib import Path
 
-    from bayesbrdf.atomic import atomic_path
     from bayesbrdf.cli.output import to_jsonable
+    from bayesbrdf.core.atomic import atomic_path
 
     path = Path(out) / name
     result.setdefault("files", {})["json"] = str(path)
@@ -203,7 +203,7 @@ def _write_json(out: str | None, name: str, result: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen benchmark and print its figures."""
-    from bayesbrdf.plan import set_num_threads
+    from bayesbrdf.evaluation.plan import set_num_threads
 
     for name in ("repeats", "max_steps", "walkers", "seeds"):
         _positive(f"--{name.replace('_', '-')}", getattr(args, name))
@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None:
         set_num_threads(args.threads)
     if args.which == "likelihood":
-        from bayesbrdf.bench import bench_likelihood
+        from bayesbrdf.bench.likelihood import bench_likelihood
 
         repeats = args.repeats if args.repeats is not None else (5 if args.quick else 30)
         result = bench_likelihood(repeats=repeats, seed=args.seed)
@@ -221,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     if args.which == "accuracy":
         from dataclasses import replace
 
-        from bayesbrdf.bench_accuracy import FULL_BUDGET, QUICK_BUDGET, bench_accuracy
+        from bayesbrdf.bench.accuracy import FULL_BUDGET, QUICK_BUDGET, bench_accuracy
 
         budget = QUICK_BUDGET if args.quick else FULL_BUDGET
         changes = {
@@ -241,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
         _write_json(args.out, "accuracy_vs_time.json", result)
         emit(args, result, accuracy_text(result))
         return 0
-    from bayesbrdf.bench_peers import bench_peers
+    from bayesbrdf.bench.peers import bench_peers
 
     result = bench_peers(
         quick=args.quick,

@@ -9,9 +9,9 @@ import json
 import time
 from pathlib import Path
 
-from bayesbrdf.atomic import atomic_path
 from bayesbrdf.cli.output import emit, to_jsonable
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.errors import BadInput
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -36,12 +36,12 @@ def _write_text(path: Path, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     """Synthesise, test, fit, summarise and plot."""
     from bayesbrdf.cli.fit import format_summary
-    from bayesbrdf.fit import FitOptions, fit_table, run_summary, with_quick
+    from bayesbrdf.fitting import FitOptions, fit_table, run_summary, with_quick
     from bayesbrdf.inference.results import write_run
     from bayesbrdf.io.merl import write_merl
-    from bayesbrdf.model import ModelSpec
-    from bayesbrdf.plots import plot_dettest
-    from bayesbrdf.synthetic import PRESETS, synthetic_table
+    from bayesbrdf.io.synthetic import PRESETS, synthetic_table
+    from bayesbrdf.physics.model import ModelSpec
+    from bayesbrdf.plots.domain import plot_dettest
 
     if args.preset not in PRESETS:
         raise BadInput(f"unknown preset {args.preset!r}; valid: {', '.join(PRESETS)}")
@@ -95,8 +95,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _posterior_figures(result, out: Path) -> list[str]:
     """Trace, corner (with the truth) and posterior predictive check of the run."""
-    from bayesbrdf.plots import plot_corner, plot_ppc, plot_trace
-    from bayesbrdf.predict import reduced_predictive
+    from bayesbrdf.plots.domain import plot_corner, plot_ppc, plot_trace
+    from bayesbrdf.prediction import reduced_predictive
 
     paths = [out / "trace.png", out / "corner.png", out / "ppc.png"]
     plot_trace(result.run, path=paths[0])

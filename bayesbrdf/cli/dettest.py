@@ -10,7 +10,9 @@ from pathlib import Path
 
 from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.cli.output import emit
-from bayesbrdf.dettest import (
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.table import CHANNELS
+from bayesbrdf.dettest.derivatives import (
     DEFAULT_MIN_DISCRIMINABILITY,
     DEFAULT_THRESHOLD,
     PRIORS,
@@ -18,8 +20,6 @@ from bayesbrdf.dettest import (
     check_settings,
     run_dettest,
 )
-from bayesbrdf.errors import BadInput
-from bayesbrdf.io.table import CHANNELS
 
 __all__ = ["HELP", "add_arguments", "dettest_text", "run"]
 
@@ -102,7 +102,7 @@ def dettest_text(result: DetTest) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the test on every source, then write ``--map`` / ``--plot`` and print."""
-    from bayesbrdf.reduce import reduce_table
+    from bayesbrdf.reduction import reduce_table
 
     sources = list(args.source)
     if args.map and len(sources) > 1:
@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     if args.map:
         results[0].save_map(args.map)
     if args.plot:
-        from bayesbrdf.plots import plot_dettest
+        from bayesbrdf.plots.domain import plot_dettest
 
         plot_dettest(results, path=args.plot)
 

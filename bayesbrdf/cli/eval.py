@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
 from bayesbrdf.cli.args import parse_wavelengths
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
-from bayesbrdf.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.physics.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
 
 __all__ = ["DIRECTION_COLUMNS", "HELP", "add_arguments", "read_directions", "run"]
 
@@ -149,8 +149,8 @@ def _unit(theta, phi) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print or write the rows."""
+    from bayesbrdf.io.synthetic import check_parameter_values, read_params_file, spec_from_truth
     from bayesbrdf.physics.lobes import evaluate_directions
-    from bayesbrdf.synthetic import check_parameter_values, read_params_file, spec_from_truth
 
     doc = read_params_file(args.params)
     spec = spec_from_truth(_merge_options(args, doc, args.params), where=args.params)

@@ -10,7 +10,7 @@ from bayesbrdf.cli.args import (
     open_source_from_args,
 )
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = ["HELP", "add_arguments", "add_fit_options", "fit_options_from_args", "run"]
 
@@ -20,7 +20,7 @@ HELP = "sample the posterior of a model for one source and save it as a NetCDF r
 def add_fit_options(parser: argparse.ArgumentParser) -> None:
     """Sampling options shared by ``fit``, ``wavelength`` and ``batch``."""
     from bayesbrdf.inference.moves import MOVE_SETS
-    from bayesbrdf.posterior import LIKELIHOODS
+    from bayesbrdf.posterior.log_posterior import LIKELIHOODS
 
     g = parser.add_argument_group("sampling")
     g.add_argument("--quick", action="store_true", help="a short but real run (tests, demos)")
@@ -56,10 +56,10 @@ def add_fit_options(parser: argparse.ArgumentParser) -> None:
 
 
 def fit_options_from_args(args: argparse.Namespace):
-    """The :class:`~bayesbrdf.fit.FitOptions` of the parsed flags."""
+    """The :class:`~bayesbrdf.fitting.FitOptions` of the parsed flags."""
     from dataclasses import replace
 
-    from bayesbrdf.fit import FitOptions, with_quick
+    from bayesbrdf.fitting import FitOptions, with_quick
 
     opts = FitOptions(
         seed=args.seed,
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     """Fit, write the run atomically, print the summary."""
     from dataclasses import replace
 
-    from bayesbrdf.fit import fit_table, resolve_out, run_summary
+    from bayesbrdf.fitting import fit_table, resolve_out, run_summary
     from bayesbrdf.inference.results import write_run
 
     spec = model_from_args(args)

@@ -6,8 +6,8 @@ import numpy as np
 
 from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.cli.output import emit
-from bayesbrdf.io.table import CHANNELS, BRDFTable
-from bayesbrdf.reduce import reduce_table
+from bayesbrdf.core.table import CHANNELS, BRDFTable
+from bayesbrdf.reduction import reduce_table
 
 __all__ = ["HELP", "add_arguments", "info_payload", "run"]
 

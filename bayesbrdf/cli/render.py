@@ -4,7 +4,7 @@ The PNG holds one row of spheres per light and, left to right, the measured sphe
 looked up as MERL's reader does; masked bins black), the model sphere (posterior mean of
 ``--run``, or the generating parameters of a ``synthetic:`` source without a run) and, with a
 run, the posterior sd of the rendered radiance. Each sphere is ``--size`` pixels wide, so the
-image is (lights × size) by (panels × size) pixels. See :mod:`bayesbrdf.render`.
+image is (lights × size) by (panels × size) pixels. See :mod:`bayesbrdf.evaluation.render`.
 """
 
 import argparse
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = ["HELP", "add_arguments", "parse_light", "render_text", "run"]
 
@@ -34,7 +34,7 @@ def parse_light(text: str) -> tuple[float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``SOURCE``, ``--run``, ``--out``, ``--light-angles``, ``--size``, ``--draws``."""
-    from bayesbrdf.render import DEFAULT_SIZE
+    from bayesbrdf.evaluation.render import DEFAULT_SIZE
 
     add_source_argument(parser)
     parser.add_argument(
@@ -81,7 +81,7 @@ def _check_out(path: str) -> Path:
 
 def _model_of_run(run_path: str, n_draws: int, seed: int):
     from bayesbrdf.inference.results import read_run, run_info
-    from bayesbrdf.predict import posterior_draws, posterior_mean, run_spec
+    from bayesbrdf.prediction import posterior_draws, posterior_mean, run_spec
 
     run = read_run(run_path)
     spec = run_spec(run)
@@ -92,7 +92,7 @@ def _model_of_run(run_path: str, n_draws: int, seed: int):
 
 
 def _model_of_truth(table, source: str):
-    from bayesbrdf.synthetic import spec_from_truth
+    from bayesbrdf.io.synthetic import spec_from_truth
 
     truth = table.provenance.get("truth")
     if not isinstance(truth, dict):
@@ -125,8 +125,8 @@ def render_text(s: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Check everything, render, write the PNG atomically, print the summary."""
-    from bayesbrdf.atomic import atomic_path
-    from bayesbrdf.render import check_lights, render_spheres
+    from bayesbrdf.core.atomic import atomic_path
+    from bayesbrdf.evaluation.render import check_lights, render_spheres
 
     out = _check_out(args.out)
     lights = check_lights([parse_light(t) for t in args.light_angles])

@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Read the run, summarise it."""
     from bayesbrdf.cli.fit import format_summary
-    from bayesbrdf.fit import run_summary
+    from bayesbrdf.fitting import run_summary
     from bayesbrdf.inference.results import read_run
 
     summary = run_summary(read_run(args.run))

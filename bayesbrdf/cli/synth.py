@@ -16,9 +16,9 @@ import argparse
 import json
 from pathlib import Path
 
-from bayesbrdf.atomic import atomic_path
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.errors import BadInput
 
 __all__ = ["HELP", "add_arguments", "run", "truth_path_for"]
 
@@ -51,7 +51,7 @@ def _first(*values):
 def run(args: argparse.Namespace) -> int:
     """Synthesise, then write both files atomically."""
     from bayesbrdf.io.merl import write_merl
-    from bayesbrdf.synthetic import preset_truth, read_params_file, table_from_truth
+    from bayesbrdf.io.synthetic import preset_truth, read_params_file, table_from_truth
 
     out = Path(args.out)
     if not out.parent.is_dir():

@@ -19,7 +19,7 @@ from bayesbrdf.cli.args import (
 )
 from bayesbrdf.cli.fit import add_fit_options, fit_options_from_args
 from bayesbrdf.cli.output import emit
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = ["HELP", "add_arguments", "format_wavelength", "run"]
 
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     result = wavelength_test(table, base, options, name=args.source)
     summary = result.summary
     if args.plot:
-        from bayesbrdf.plots import plot_wavelength
+        from bayesbrdf.plots.domain import plot_wavelength
 
         plot_wavelength(result.figure, path=args.plot)
         summary["plot"] = str(args.plot)

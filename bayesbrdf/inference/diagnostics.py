@@ -20,7 +20,7 @@ superchain (as an emcee ensemble's walkers start from a small ball) are the desi
 was made for: ensembles are superchains, walkers are chains.
 
 Degenerate input: when Ŵν = 0 (no variance within any superchain) nR̂ is ``inf``, so a stuck
-sampler never looks converged; NaN or infinite draws raise :class:`~bayesbrdf.errors.BadInput`.
+sampler never looks converged; NaN or infinite draws raise :class:`~bayesbrdf.core.errors.BadInput`.
 
 ESS (bulk and tail) and the rank-normalised split R-hat come from arviz-stats (Vehtari et al.
 2021), on arrays shaped (chain, draw) or (chain, draw, P). The tail ESS uses the 5 % and 95 %
@@ -33,7 +33,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = [
     "TAIL_PROB",

@@ -64,7 +64,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = [
     "DEFAULT_NU",

@@ -38,8 +38,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import bayesbrdf
-from bayesbrdf.atomic import atomic_path
-from bayesbrdf.errors import BadInput, WorkFailed
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.errors import BadInput, WorkFailed
 from bayesbrdf.inference import diagnostics
 
 if TYPE_CHECKING:

@@ -47,8 +47,8 @@ killed mid-chunk resumes from the last complete chunk. Without ``resume`` an exi
 file is replaced.
 
 Bad input (wrong shapes, starts outside the support, a foreign backend file) raises
-:class:`~bayesbrdf.errors.BadInput`; a ``log_prob`` that returns NaN or +inf during the run
-raises :class:`~bayesbrdf.errors.WorkFailed` (emcee would otherwise silently reject NaN).
+:class:`~bayesbrdf.core.errors.BadInput`; a ``log_prob`` that returns NaN or +inf during the run
+raises :class:`~bayesbrdf.core.errors.WorkFailed` (emcee would otherwise silently reject NaN).
 """
 
 import contextlib
@@ -62,8 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
-from bayesbrdf.errors import BadInput, WorkFailed
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.errors import BadInput, WorkFailed
 from bayesbrdf.inference.diagnostics import convergence, integrated_time
 from bayesbrdf.inference.lockstep import Lockstep
 from bayesbrdf.inference.moves import (

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.atomic import atomic_path
-from bayesbrdf.errors import BadInput
-from bayesbrdf.geometry import CONVENTIONS, bin_angles, both_above_horizon
-from bayesbrdf.io.table import CHANNELS, MERL_SCALE, N_PHI_D, N_THETA_D, N_THETA_H, BRDFTable
+from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.table import CHANNELS, MERL_SCALE, N_PHI_D, N_THETA_D, N_THETA_H, BRDFTable
+from bayesbrdf.physics.geometry import CONVENTIONS, bin_angles, both_above_horizon
 
 __all__ = [
     "MERL_DIMS",

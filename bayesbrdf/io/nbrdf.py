@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrdf.errors import BadInput
-from bayesbrdf.geometry import bin_angles
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.table import CHANNELS, N_PHI_D, N_THETA_D, N_THETA_H, BRDFTable
 from bayesbrdf.io.merl import check_convention, horizon_mask
-from bayesbrdf.io.table import CHANNELS, N_PHI_D, N_THETA_D, N_THETA_H, BRDFTable
+from bayesbrdf.physics.geometry import bin_angles
 
 __all__ = [
     "DEFAULT_WEIGHTS",

@@ -3,17 +3,17 @@
 | source | reader |
 | --- | --- |
 | ``nbrdf:NAME`` | :func:`bayesbrdf.io.nbrdf.read_nbrdf` |
-| ``synthetic:PRESET`` | :func:`bayesbrdf.synthetic.synthetic_table` |
+| ``synthetic:PRESET`` | :func:`bayesbrdf.io.synthetic.synthetic_table` |
 | anything else | a path, :func:`bayesbrdf.io.merl.read_merl` |
 """
 
 import dataclasses
 import os
 
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.table import BRDFTable
 from bayesbrdf.io.merl import check_convention, read_merl
 from bayesbrdf.io.nbrdf import read_nbrdf
-from bayesbrdf.io.table import BRDFTable
 
 __all__ = ["NBRDF_PREFIX", "SYNTHETIC_PREFIX", "open_source"]
 
@@ -23,9 +23,9 @@ SYNTHETIC_PREFIX = "synthetic:"
 
 def _synthetic(preset: str, noise: float | None, seed: int | None, convention: str) -> BRDFTable:
     try:
-        from bayesbrdf.synthetic import synthetic_table
+        from bayesbrdf.io.synthetic import synthetic_table
     except ModuleNotFoundError as e:
-        if e.name != "bayesbrdf.synthetic":
+        if e.name != "bayesbrdf.io.synthetic":
             raise
         raise BadInput(
             f"synthetic:{preset}: no synthetic presets exist yet; use a MERL .binary path "

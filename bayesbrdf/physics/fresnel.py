@@ -15,8 +15,8 @@ from importlib import resources
 
 import numpy as np
 
-from bayesbrdf.errors import BadInput
-from bayesbrdf.model import METALS
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.physics.model import METALS
 
 __all__ = [
     "FRESNEL_FORMS",

@@ -31,15 +31,15 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from bayesbrdf.errors import BadInput
-from bayesbrdf.geometry import cos_theta_io, io_to_half_diff
-from bayesbrdf.model import ModelSpec, parse_spectral
+from bayesbrdf.core.errors import BadInput
 from bayesbrdf.physics.fresnel import (
     fresnel_conductor,
     fresnel_dielectric,
     fresnel_schlick,
     metal_ior,
 )
+from bayesbrdf.physics.geometry import cos_theta_io, io_to_half_diff
+from bayesbrdf.physics.model import ModelSpec, parse_spectral
 from bayesbrdf.physics.ndf import NDFS, smith_g
 from bayesbrdf.physics.psd import psd_2015
 from bayesbrdf.physics.spectral import band_centroids, band_weights, normalised_band_weights

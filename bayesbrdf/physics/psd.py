@@ -7,7 +7,7 @@ power-law tail (or 0 after underflow) and never inf or NaN.
 
 import numpy as np
 
-from bayesbrdf.errors import BadInput
+from bayesbrdf.core.errors import BadInput
 
 __all__ = [
     "PSDS",

@@ -16,7 +16,7 @@ from importlib import resources
 
 import numpy as np
 
-from bayesbrdf.model import BAND_COUNTS, DEFAULT_WAVELENGTHS
+from bayesbrdf.physics.model import BAND_COUNTS, DEFAULT_WAVELENGTHS
 
 __all__ = [
     "BAND_RANGE_NM",

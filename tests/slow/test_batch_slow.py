@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from bayesbrdf.batch import WAVELENGTH_COLUMNS, wavelength_columns
+from bayesbrdf.batch.tasks import WAVELENGTH_COLUMNS, wavelength_columns
 from bayesbrdf.cli import main
 
 pytestmark = pytest.mark.slow

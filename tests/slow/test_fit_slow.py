@@ -21,9 +21,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize("preset", ["metal-diffraction", "plastic", "sharp"])
 def test_full_recovery(preset):
-    from bayesbrdf.fit import FitOptions, fit_table, run_summary
+    from bayesbrdf.fitting import FitOptions, fit_table, run_summary
     from bayesbrdf.io.sources import open_source
-    from bayesbrdf.model import ModelSpec
+    from bayesbrdf.physics.model import ModelSpec
 
     table = open_source(f"synthetic:{preset}")
     truth = table.provenance["truth"]
@@ -76,7 +76,7 @@ def _append(path: Path, rows: list, preset: str) -> None:
         with open(path, newline="") as f:
             old = [r for r in csv.reader(f)][1:]
     old = [r for r in old if r[0] != preset] + [[str(v) for v in r] for r in rows]
-    from bayesbrdf.atomic import atomic_path
+    from bayesbrdf.core.atomic import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from bayesbrdf.model import DEFAULT_WAVELENGTHS
+from bayesbrdf.physics.model import DEFAULT_WAVELENGTHS
 
 pytestmark = pytest.mark.slow
 
@@ -67,7 +67,7 @@ def _commit() -> str:
 
 
 def _write_row(row: dict) -> None:
-    from bayesbrdf.atomic import atomic_path
+    from bayesbrdf.core.atomic import atomic_path
 
     rows = []
     if OUT.exists():
@@ -85,9 +85,9 @@ def _write_row(row: dict) -> None:
 @pytest.mark.parametrize("noise", NOISES)
 @pytest.mark.parametrize("preset", list(CASES))
 def test_verdict_on_preset(preset, noise):
-    from bayesbrdf.fit import FitOptions
+    from bayesbrdf.fitting import FitOptions
     from bayesbrdf.io.sources import open_source
-    from bayesbrdf.model import ModelSpec
+    from bayesbrdf.physics.model import ModelSpec
     from bayesbrdf.wavelength import wavelength_test
 
     expected, truth = CASES[preset]

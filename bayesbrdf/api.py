@@ -1,0 +1,1 @@
+"""The public API (placeholder while the layout moves)."""

@@ -1,0 +1,523 @@
+"""Fitting a source: reduction → derivative test → plan → MAP → emcee ensembles → run (§6).
+
+:func:`fit_table` is the whole pipeline on one BRDF table; :func:`run_summary` turns a saved
+run into the summary the ``fit`` and ``summarize`` commands print (DESIGN §8).
+"""
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+import bayesbrdf
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.table import CHANNELS, BRDFTable
+from bayesbrdf.dettest.derivatives import (
+    DetTest,
+    auto_includes_diffraction,
+    n_diffraction_cells,
+    run_dettest,
+)
+from bayesbrdf.evaluation.plan import RawScene, ReducedScene, compile_plan
+from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
+from bayesbrdf.inference.priors import PriorSet, default_priors, load_priors
+from bayesbrdf.physics.model import ModelSpec
+from bayesbrdf.posterior.log_posterior import DominanceTerm, FitData, LogPosterior
+from bayesbrdf.reduction import Reduced, reduce_table, subsample_raw
+
+__all__ = ["QUICK", "FitOptions", "FitOutput", "fit_table", "micro_geometry", "run_summary"]
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Settings of a fit (CLI flags map one to one).
+
+    Attributes
+    ----------
+    walkers : int or None
+        Walkers per ensemble; None: ``max(32, 2P + 2)`` (``2P + 2`` with ``--quick``), P the
+        number of sampled parameters (emcee's moves need at least 2P).
+    ensembles : int
+        Number of independent ensembles (the superchains of nested R-hat).
+    max_steps, chunk : int
+        Step cap per walker and steps between convergence checks.
+    seed : int
+        Seed of everything random (MAP candidates, starts, moves).
+    likelihood : str
+        ``normal``, ``student-t`` or ``mixture``.
+    nu : float
+        Student-t degrees of freedom.
+    det_prior_weight : float
+        β of the dominance prior (0 turns it off).
+    priors : str or None
+        TOML file overriding the default priors.
+    phi_mode : str
+        φd treatment of the specular lobe: ``tabulated`` (exact, default), ``quadrature``,
+        ``all-bins``.
+    phi_samples : int
+        K for ``phi_mode="quadrature"``.
+    n_candidates, n_map_starts : int
+        Prior draws screened for MAP starts, and local optimisations run.
+    n_map_starts_free : int
+        Local optimisations for per-channel lobes (``diffraction-free``), which also get
+        block restarts (see :func:`fit_table`).
+    backend : str or None
+        HDF5 file of the chains (resumable).
+    resume : bool
+        Continue the chains in ``backend``.
+    progress : bool
+        Show a progress bar.
+    min_ess, max_nested_rhat : float
+        The convergence rule.
+    scene : str
+        What the likelihood sees: ``reduced`` (the φd-reduced grid, DESIGN §6; the default)
+        or ``raw``: a random subsample of ``raw_fraction`` of the raw bins (seeded by
+        ``seed``, the reduction's θd cut applied), each bin at its own angles, with
+        ``y = log(ρ + ε)`` and a σ0-only noise model (raw bins have no replicate variance).
+        ``raw`` has no dominance prior (it needs the reduced grid): ``det_prior_weight`` is
+        ignored. For the accuracy benchmark's data knob (DESIGN §9).
+    raw_fraction : float
+        Share of the raw bins for ``scene="raw"``, in (0, 1].
+    moves : str
+        The sampler's move set: ``de-stretch`` (emcee's DE and stretch moves, the default) or
+        ``surrogate`` (surrogate transitions after a pilot of plain steps; exact, and several
+        times more effective samples per step: :mod:`bayesbrdf.inference.moves`).
+    """
+
+    walkers: int | None = None
+    ensembles: int = 4
+    max_steps: int = 6000
+    chunk: int = 100
+    seed: int = 0
+    likelihood: str = "normal"
+    nu: float = 4.0
+    det_prior_weight: float = 1.0
+    priors: str | None = None
+    phi_mode: str = "tabulated"
+    phi_samples: int = 4
+    n_candidates: int = 2000
+    n_map_starts: int = 4
+    n_map_starts_free: int = 16
+    backend: str | None = None
+    resume: bool = False
+    progress: bool = False
+    min_ess: float = 400.0
+    max_nested_rhat: float = 1.01
+    scene: str = "reduced"
+    raw_fraction: float = 0.01
+    moves: str = "de-stretch"
+
+
+#: ``--quick``: a short but real run (converged is reported honestly).
+QUICK = {
+    "walkers": 0,
+    "ensembles": 2,
+    "max_steps": 200,
+    "chunk": 100,
+    "n_candidates": 300,
+    "n_map_starts": 2,
+    "n_map_starts_free": 2,
+}
+
+
+@dataclass
+class FitOutput:
+    """What :func:`fit_table` returns."""
+
+    run: "object"  # xarray.DataTree
+    spec: ModelSpec
+    dettest: DetTest
+    reduced: Reduced
+    map_s: float
+    wall_s: float
+
+
+def _check_channels(reduced: Reduced, name: str) -> None:
+    empty = [c for i, c in enumerate(CHANNELS) if not reduced.valid[..., i].any()]
+    if empty:
+        raise BadInput(
+            f"{name}: channel(s) {', '.join(empty)} have no valid sample; "
+            "a fit needs every channel (check the file with 'bayesbrdf info')"
+        )
+
+
+def _priors(names: tuple[str, ...], spec: ModelSpec, path: str | None) -> PriorSet:
+    rr = spec.diffraction == "rayleigh-rice"
+    if path:
+        return load_priors(path, names, rayleigh_rice=rr)
+    return default_priors(names, rayleigh_rice=rr)
+
+
+def fit_table(
+    table: BRDFTable,
+    spec: ModelSpec,
+    options: FitOptions = FitOptions(),
+    *,
+    starts: Sequence[Mapping[str, float]] = (),
+) -> FitOutput:
+    """Fit ``spec`` to a BRDF table; return the posterior run and what it was built from.
+
+    ``starts`` are extra MAP candidates in natural units (every sampled name, ``sigma0``
+    included), screened with the prior draws; e.g. the MAP of a nested model mapped into
+    this one's parameters. Values on or beyond a prior's bounds are moved just inside.
+
+    Raises
+    ------
+    BadInput
+        An empty channel, a model the data cannot constrain, a bad priors file.
+    """
+    t0 = time.perf_counter()
+    name = table.name
+    if options.moves not in MOVE_SETS:
+        raise BadInput(f"unknown move set {options.moves!r}; valid: {', '.join(MOVE_SETS)}")
+    if options.moves == "surrogate" and options.max_steps <= DEFAULT_PILOT:
+        raise BadInput(
+            f"--moves surrogate needs more steps than its pilot of {DEFAULT_PILOT}; this fit "
+            f"has max_steps = {options.max_steps} (from --max-steps or --quick): raise it or "
+            "use the default moves"
+        )
+    reduced = reduce_table(table)
+    _check_channels(reduced, name)
+    det = run_dettest(reduced)
+    spec = spec.resolve_auto(auto_includes_diffraction(det))
+    if options.scene == "raw":
+        scene, data, (ih, id_) = _raw_scene(table, reduced, options)
+    elif options.scene == "reduced":
+        scene = ReducedScene(reduced, phi_mode=options.phi_mode, K=options.phi_samples)
+        data = FitData.from_scene(reduced, scene)
+        ih, id_ = scene.cells[:, 0], scene.cells[:, 1]
+    else:
+        raise BadInput(f"unknown scene {options.scene!r}; use 'reduced' or 'raw'")
+    plan = compile_plan(spec, scene, eps=reduced.eps)
+    names = (*plan.parameter_names, "sigma0")
+    priors = _priors(names, spec, options.priors)
+    if data.n_obs < 10 * len(names):
+        raise BadInput(
+            f"{name}: only {data.n_obs} valid observations for {len(names)} parameters of "
+            f"{spec.name}; the data cannot constrain this model"
+        )
+    if spec.diffraction is not None and not det.valid.any():
+        raise BadInput(
+            f"{name}: the derivative test has no valid cell, so a diffraction lobe "
+            f"({spec.diffraction}) cannot be constrained; drop it from the model"
+        )
+    dominance = None
+    if options.det_prior_weight > 0 and spec.diffraction is not None and options.scene != "raw":
+        dominance = DominanceTerm(det, scene, eps=reduced.eps)
+    post = LogPosterior(
+        plan,
+        priors,
+        data,
+        likelihood=options.likelihood,
+        nu=options.nu,
+        dominance=dominance,
+        beta=options.det_prior_weight,
+        mixture_prior=det.prior[ih, id_] if options.likelihood == "mixture" else None,
+    )
+
+    from bayesbrdf.inference.results import build_run
+    from bayesbrdf.inference.sampling import run_ensembles
+    from bayesbrdf.inference.start import ensemble_starts, find_map
+
+    # The MAP and the Laplace starts use the likelihood alone: with thousands of cells the
+    # dominance term barely moves the mode, and leaving it out halves the cost of the search.
+    post_map = replace_dominance(post, None)
+    rng = np.random.default_rng(np.random.SeedSequence([options.seed, 1]))
+    bounds = priors.sampler_bounds()
+    candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
+    if starts:
+        candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
+    t_map = time.perf_counter()
+    # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal channel
+    # by channel: an optimum can lack one channel's lobe. On wavelength-inconsistent at noise
+    # 0.1, seeds 0-6, 4 starts reach the mode for 3 seeds, 4 starts with block restarts (one
+    # channel at a time) for 5, 16 starts for 4, 16 with block restarts for all 7.
+    free = spec.diffraction == "diffraction-free"
+    best = find_map(
+        post_map,
+        candidates,
+        bounds=bounds,
+        n_starts=options.n_map_starts_free if free else options.n_map_starts,
+        blocks=_channel_blocks(names) if free else (),
+    )
+    map_s = time.perf_counter() - t_map
+    walkers = options.walkers
+    if walkers is None or walkers == 0:
+        walkers = 2 * len(names) + 2 if walkers == 0 else max(32, 2 * len(names) + 2)
+    starts = ensemble_starts(
+        post_map, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds, rng=rng
+    )
+    result = run_ensembles(
+        post,
+        starts,
+        seed=options.seed,
+        max_steps=options.max_steps,
+        chunk=options.chunk,
+        min_ess=options.min_ess,
+        max_nested_rhat=options.max_nested_rhat,
+        backend=options.backend,
+        resume=options.resume,
+        progress=options.progress,
+        names=names,
+        moves=options.moves,
+        pilot=DEFAULT_PILOT,
+        noise=_noise_hint(priors, data),
+    )
+    obs = data.mask
+    map_x = priors.from_unconstrained(best.z[None])[0]
+    flat_draws = priors.from_unconstrained(result.chains.reshape(-1, len(names)))
+    dom = _dominance_summary(post, det, scene, flat_draws, rng)
+    wall = time.perf_counter() - t0
+    attrs = {
+        "source": table.provenance.get("source", name),
+        "provenance": {k: v for k, v in table.provenance.items() if k != "truth"},
+        "truth": table.provenance.get("truth"),
+        "model": spec.to_dict(),
+        "priors": priors.to_dict(),
+        "likelihood": options.likelihood,
+        "options": asdict(options),
+        "seed": options.seed,
+        "versions": _versions(),
+        "timings": {"map_s": map_s, "sampling_s": result.wall_s, "wall_s": wall},
+        "map": dict(zip(names, map(float, map_x), strict=True)),
+        "dettest": det.to_json(),
+        "dominance": dom,
+        "eps": reduced.eps,
+    }
+    run = build_run(
+        result,
+        names=names,
+        to_natural=priors.from_unconstrained,
+        observed={
+            "y": (("obs",), data.y[obs]),
+            "obs_theta_h": (("obs",), np.broadcast_to(scene.theta_h[:, None], obs.shape)[obs]),
+            "obs_theta_d": (("obs",), np.broadcast_to(scene.theta_d[:, None], obs.shape)[obs]),
+            "obs_channel": (("obs",), np.broadcast_to(np.arange(3), obs.shape)[obs]),
+        },
+        constant={
+            "theta_h": (("theta_h",), reduced.theta_h),
+            "theta_d": (("theta_d",), reduced.theta_d),
+            "s2_noise": (("obs",), data.s2_noise[obs]),
+            "cell_i_theta_h": (("obs",), np.broadcast_to(ih[:, None], obs.shape)[obs]),
+            "cell_i_theta_d": (("obs",), np.broadcast_to(id_[:, None], obs.shape)[obs]),
+            "dettest_prior": (("theta_h", "theta_d", "channel"), det.prior),
+            "dettest_N": (("theta_h", "theta_d", "channel"), det.N),
+            "dettest_valid": (("theta_h", "theta_d", "channel"), det.valid.astype(np.int8)),
+        },
+        log_likelihood_fn=lambda x: post.pointwise(x)[:, obs],
+        derived=_derived(spec),
+        attrs=attrs,
+    )
+    return FitOutput(run=run, spec=spec, dettest=det, reduced=reduced, map_s=map_s, wall_s=wall)
+
+
+def _raw_scene(table: BRDFTable, reduced: Reduced, options: FitOptions):
+    """The ``scene="raw"`` data: a raw-bin subsample, σ0-only noise (see :class:`FitOptions`).
+
+    Returns the scene, its :class:`FitData` (``s2_noise`` = 0) and each bin's cell indices.
+    """
+    if not 0.0 < options.raw_fraction <= 1.0:
+        raise BadInput(f"raw_fraction must be in (0, 1], got {options.raw_fraction!r}")
+    sample = subsample_raw(table, options.raw_fraction, seed=options.seed)
+    scene = RawScene(sample)
+    cut = np.radians(reduced.settings["theta_d_cut_deg"])
+    mask = scene.channel_mask & (scene.theta_d < cut)[:, None]
+    y = np.where(mask, np.log(np.where(mask, scene.values, 0.0) + reduced.eps), 0.0)
+    data = FitData(y=y, s2_noise=np.zeros_like(y), mask=mask)
+    return scene, data, (sample.index[:, 0], sample.index[:, 1])
+
+
+def _noise_hint(priors: PriorSet, data: FitData) -> tuple[int, float] | None:
+    """The surrogate's noise term: ``sigma0``'s column and the typical noise variance.
+
+    Only where ``sigma0`` is sampled as ``log σ0`` (its default half-normal prior); other
+    coordinates get the plain quadratic surrogate.
+    """
+    prior = priors["sigma0"]
+    if prior.coordinate != "log" or prior.shift != 0.0:
+        return None
+    floor = float(np.median(data.s2_noise[data.mask])) if data.mask.any() else 0.0
+    return len(priors) - 1, floor
+
+
+def _channel_blocks(names: Sequence[str]) -> list[np.ndarray]:
+    """Indices of each channel's parameters (``kd_R``, ``psd_b_R``…; not ``lambda_R_over_G``)."""
+    blocks = [
+        np.array([i for i, n in enumerate(names) if n.endswith(f"_{c}") and "_over_" not in n])
+        for c in CHANNELS
+    ]
+    return [b for b in blocks if b.size]
+
+
+def _start_candidates(
+    starts: Sequence[Mapping[str, float]], names: tuple[str, ...], priors: PriorSet
+) -> np.ndarray:
+    """Given start points (natural units) inside the prior support, in sampler coordinates."""
+    rows = np.empty((len(starts), len(names)))
+    for r, start in enumerate(starts):
+        missing = [n for n in names if n not in start]
+        if missing:
+            raise ValueError(f"start point lacks parameter {missing[0]!r}")
+        for i, n in enumerate(names):
+            lo, hi = priors[n].support
+            v = min(max(float(start[n]), lo), hi)
+            if v == lo:
+                v = lo + 1e-9 * max(abs(lo), 1.0)
+            if v == hi:
+                v = hi - 1e-9 * max(abs(hi), 1.0)
+            rows[r, i] = v
+    return priors.to_unconstrained(rows)
+
+
+def replace_dominance(post: LogPosterior, dominance: DominanceTerm | None) -> LogPosterior:
+    """The same log posterior with another dominance term (None: off)."""
+    return LogPosterior(
+        post.plan,
+        post.priors,
+        post.data,
+        likelihood=post.likelihood,
+        nu=post.nu,
+        dominance=dominance,
+        beta=post.beta,
+        mixture_prior=post.mixture_prior,
+    )
+
+
+def _versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"bayesbrdf": bayesbrdf.__version__}
+    for pkg in ("numpy", "scipy", "emcee", "arviz-base", "arviz-stats", "numba", "xarray"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
+
+
+def _derived(spec: ModelSpec):
+    """Derived quantities of DESIGN §2.5 that are not sampled."""
+    if spec.diffraction != "rayleigh-rice":
+        return None
+    names = (*spec.parameter_names, "sigma0")
+    ia, ib, ic = (names.index(n) for n in ("psd_A", "psd_b", "psd_c"))
+
+    def derived(x: np.ndarray) -> dict[str, np.ndarray]:
+        a, b, c = x[:, ia], x[:, ib], x[:, ic]
+        return {"sigma_rms": np.sqrt(2.0 * np.pi * a / (b * b * (c - 1.0)))}
+
+    return derived
+
+
+def _dominance_summary(post, det, scene, draws, rng, n_draws: int = 64) -> dict:
+    """Posterior dominance map in brief: how the model answers the derivative test's question."""
+    if post.plan.spec.diffraction is None or post.plan.spec.specular is None:
+        return {"available": False}
+    idx = rng.choice(len(draws), size=min(n_draws, len(draws)), replace=False)
+    theta = np.ascontiguousarray(draws[idx, : post.n_physical])
+    comp = post.plan.evaluate_components(theta)
+    share = comp["diffraction"] / np.maximum(comp["diffraction"] + comp["specular"], 1e-300)
+    mask = post.data.mask
+    value_share = np.mean(share, axis=0)[mask]
+    out = {
+        "available": True,
+        "value_share_mean": float(np.mean(value_share)),
+        "cells_diffraction_larger": int(np.sum(value_share > 0.5)),
+        "n_cells": int(mask.sum()),
+    }
+    if post.dominance is not None:
+        q = post.dominance.model_prior(post.plan.evaluate(theta)).mean(axis=0)
+        out["shape_prior_mean"] = float(q.mean())
+        out["shape_cells_q_gt_0.9"] = int(np.sum(q > 0.9))
+        out["data_cells_pi_gt_0.9"] = int(np.sum(post.dominance.prior > 0.9))
+    if post.likelihood == "mixture":
+        resp = post.responsibilities(np.ascontiguousarray(draws[idx])).mean(axis=0)[mask]
+        out["mixture_responsibility_mean"] = float(resp.mean())
+        out["mixture_cells_diffraction"] = int(np.sum(resp > 0.5))
+    out["n_diffraction_cells_dettest"] = int(n_diffraction_cells(det))
+    return out
+
+
+def micro_geometry(params: dict, model: dict) -> dict:
+    """The micro-geometry of DESIGN §2.5 with 94 % HDIs, in physical units.
+
+    Parameters
+    ----------
+    params : dict
+        Posterior summary per parameter (:func:`bayesbrdf.inference.results.summarize`).
+    model : dict
+        ``ModelSpec.to_dict()`` of the run.
+
+    Returns
+    -------
+    dict
+        ``available`` False unless the model has both a specular and a diffraction lobe;
+        otherwise ``alpha`` (shape), ``correlation_length`` b in µm and ``psd_exponent`` c
+        (spatial scale), ``rms_slope`` for Beckmann (α/√2 per axis) and ``sigma_rms`` in µm
+        for Rayleigh-Rice, each with ``mean``, ``hdi_low``, ``hdi_high``, ``unit``.
+    """
+    effects = model["model"].split("+")
+    ndf = next((e for e in effects if e in ("ggx", "beckmann")), None)
+    b = next((n for n in ("psd_b", "psd_b_G") if n in params), None)
+    if ndf is None or b is None:
+        return {"available": False}
+
+    def stat(name: str, unit: str, scale: float = 1.0) -> dict:
+        p = params[name]
+        return {k: scale * p[k] for k in ("mean", "hdi_low", "hdi_high")} | {"unit": unit}
+
+    out = {"available": True, "ndf": ndf, "alpha": stat("alpha", "1")}
+    if ndf == "beckmann":
+        out["rms_slope"] = stat("alpha", "1 (per axis)", 1.0 / np.sqrt(2.0))
+    out["correlation_length"] = stat(b, "um")
+    out["psd_exponent"] = stat(b.replace("psd_b", "psd_c"), "1")
+    if "sigma_rms" in params:
+        out["sigma_rms"] = stat("sigma_rms", "um")
+    return out
+
+
+def run_summary(run) -> dict:
+    """The DESIGN §8 summary of a run: parameters, convergence, LOO, micro-geometry."""
+    from bayesbrdf.inference.results import loo_summary, run_info, summarize
+
+    info = run_info(run)
+    sampling = info["sampling"]
+    params = summarize(run)
+    loo = loo_summary(run)
+    return {
+        "source": info.get("source"),
+        "model": info["model"],
+        "likelihood": info.get("likelihood"),
+        "parameters": params,
+        "converged": bool(sampling["converged"]),
+        "n_steps": int(sampling["n_steps"]),
+        "n_walkers": int(sampling["n_walkers"]),
+        "n_ensembles": int(sampling["n_ensembles"]),
+        "burn": int(sampling["burn"]),
+        "thin": int(sampling["thin"]),
+        "tau_max": float(max(sampling["tau"].values())),
+        "wall_s": float(info["timings"]["wall_s"]),
+        "map_s": float(info["timings"]["map_s"]),
+        "loo": loo,
+        "micro_geometry": micro_geometry(params, info["model"]),
+        "dominance": info.get("dominance"),
+        "truth": (info.get("truth") or {}).get("parameters"),
+        "seed": info.get("seed"),
+    }
+
+
+def with_quick(options: FitOptions) -> FitOptions:
+    """``options`` with the ``--quick`` settings."""
+    return replace(options, **QUICK)
+
+
+def resolve_out(path: str) -> Path:
+    """Check an output path's directory exists (BadInput otherwise)."""
+    p = Path(path)
+    if not p.parent.exists():
+        raise BadInput(f"output directory {p.parent} does not exist; create it first")
+    if p.exists() and p.is_dir():
+        raise BadInput(f"output path {p} is a directory; give a file name such as run.nc")
+    return p

@@ -1,0 +1,395 @@
+"""The emcee driver on toy targets: recovery, convergence verdicts, reproducibility, resume."""
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from bayesbrdf.core.errors import BadInput, WorkFailed
+from bayesbrdf.inference.sampling import BACKEND_MARKER, MOVES, run_ensembles
+
+MEAN = np.array([1.0, -2.0])
+COV = np.array([[1.0, 1.6], [1.6, 4.0]])  # sd 1 and 2, correlation 0.8
+PREC = np.linalg.inv(COV)
+
+
+def gaussian(z: np.ndarray) -> np.ndarray:
+    d = z - MEAN
+    return -0.5 * np.einsum("wi,ij,wj->w", d, PREC, d)
+
+
+def _starts(k=4, w=16, spread=3.0, seed=1):
+    """Overdispersed ensemble centres, walkers in a small ball around each."""
+    rng = np.random.default_rng(seed)
+    centres = MEAN + spread * rng.normal(size=(k, 2)) * np.sqrt(np.diag(COV))
+    return centres[:, None, :] + 1e-3 * rng.normal(size=(k, w, 2))
+
+
+@pytest.fixture(scope="module")
+def converged_run():
+    return run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=100, names=["a", "b"])
+
+
+def test_correlated_gaussian_is_recovered_and_converged(converged_run):
+    r = converged_run
+    assert r.converged is True
+    assert r.chains.shape[0] == 64 and r.chains.shape[2] == 2
+    assert r.lp.shape == r.chains.shape[:2]
+    np.testing.assert_array_equal(r.ensemble, np.repeat(np.arange(4), 16))
+    x = r.chains.reshape(-1, 2)
+    ess = np.array([r.diagnostics["parameters"][n]["ess_bulk"] for n in "ab"])
+    assert np.all(ess >= 400)
+    mcse = np.sqrt(np.diag(COV) / ess)
+    assert np.all(np.abs(x.mean(axis=0) - MEAN) < 4 * mcse)
+    np.testing.assert_allclose(np.cov(x.T), COV, rtol=0.12, atol=0.05)
+    assert np.corrcoef(x.T)[0, 1] == pytest.approx(0.8, abs=0.03)
+    # The bookkeeping rules of the driver.
+    assert r.burn >= 5 * np.max(r.tau)
+    assert r.thin == max(1, int(np.min(r.tau) // 2))
+    assert r.chains.shape[1] == len(range(r.burn, r.n_steps, r.thin))
+    assert r.n_steps % 100 == 0 and r.n_steps < 3000
+    assert r.diagnostics["max_nested_rhat"] <= 1.01
+    np.testing.assert_allclose(r.lp, gaussian(r.chains.reshape(-1, 2)).reshape(r.lp.shape))
+    assert np.all((r.acceptance > 0.1) & (r.acceptance < 0.9))
+    meta = r.to_dict()
+    assert meta["converged"] is True and meta["tau"].keys() == {"a", "b"}
+    assert meta["moves"] == [["DEMove", 0.8], ["StretchMove", 0.2]]
+
+
+def test_tiny_max_steps_is_not_converged():
+    r = run_ensembles(gaussian, _starts(), seed=3, max_steps=30, chunk=100)
+    assert r.converged is False
+    assert r.n_steps == 30
+    assert r.chains.shape[1] >= 1
+
+
+def test_unmixed_ensembles_are_never_called_converged():
+    """Two modes 40 sd apart: ensembles started in different modes cannot mix (DE moves stay
+    inside an ensemble), so nested R-hat must fail however long the run."""
+
+    def bimodal(z):
+        a = -0.5 * np.sum((z - 20.0) ** 2, axis=1)
+        b = -0.5 * np.sum((z + 20.0) ** 2, axis=1)
+        return np.logaddexp(a, b)
+
+    rng = np.random.default_rng(2)
+    centres = np.array([[20.0, 20.0], [20.0, 20.0], [-20.0, -20.0], [-20.0, -20.0]])
+    starts = centres[:, None, :] + 0.1 * rng.normal(size=(4, 16, 2))
+    r = run_ensembles(bimodal, starts, seed=0, max_steps=300, chunk=150)
+    assert r.converged is False
+    assert r.n_steps == 300
+    assert r.diagnostics["max_nested_rhat"] > 2
+    # Half the walkers in each mode, as in the target: only the between-ensemble check sees it.
+    x = r.chains.reshape(-1, 2)
+    assert np.mean(x[:, 0] > 0) == pytest.approx(0.5)
+
+
+def test_same_seed_gives_bitwise_identical_draws_and_another_seed_does_not():
+    a = run_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
+    b = run_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
+    c = run_ensembles(gaussian, _starts(k=2, w=8), seed=12, max_steps=120, chunk=50)
+    np.testing.assert_array_equal(a.chains, b.chains)
+    np.testing.assert_array_equal(a.lp, b.lp)
+    np.testing.assert_array_equal(a.acceptance, b.acceptance)
+    assert (a.burn, a.thin, a.n_steps) == (b.burn, b.thin, b.n_steps)
+    assert a.chains.shape != c.chains.shape or not np.array_equal(a.chains, c.chains)
+    # Each ensemble has its own random stream: two ensembles with equal starts still differ.
+    twin = _starts(k=2, w=8)
+    twin[1] = twin[0]
+    t = run_ensembles(gaussian, twin, seed=11, max_steps=20, chunk=20)
+    assert not np.array_equal(t.chains[:8], t.chains[8:])
+
+
+def test_numpy_global_random_state_is_neither_used_nor_changed():
+    np.random.seed(0)
+    before = np.random.get_state()[1].copy()
+    a = run_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
+    np.testing.assert_array_equal(np.random.get_state()[1], before)
+    np.random.seed(99)
+    b = run_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
+    np.testing.assert_array_equal(a.chains, b.chains)
+
+
+def test_resumed_run_is_bitwise_identical_to_an_uninterrupted_one(tmp_path):
+    starts = _starts(k=2, w=8)
+    settings = dict(seed=21, chunk=40, min_ess=1e9)  # never converges: both run to the cap
+    full = run_ensembles(gaussian, starts, max_steps=150, **settings)
+    path = tmp_path / "run.h5"
+    first = run_ensembles(gaussian, starts, max_steps=70, backend=path, **settings)
+    assert first.n_steps == 70 and first.converged is False
+    with h5py.File(path, "r") as f:
+        assert f.attrs[BACKEND_MARKER] == 1
+        assert sorted(f) == ["ensemble_0", "ensemble_1"]
+        assert f["ensemble_0"].attrs["iteration"] == 70
+    resumed = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
+    assert resumed.n_steps == full.n_steps == 150
+    assert (resumed.burn, resumed.thin) == (full.burn, full.thin)
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.lp, full.lp)
+    np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
+    # Resuming a finished run to the same cap adds nothing and gives the same answer.
+    again = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
+    np.testing.assert_array_equal(again.chains, full.chains)
+
+
+def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path, capsys):
+    """An exception in the middle of a chunk stops every ensemble there and loses nothing."""
+    starts = _starts(k=2, w=8)
+    settings = dict(seed=4, chunk=30, min_ess=1e9)
+    full = run_ensembles(gaussian, starts, max_steps=100, **settings)
+
+    calls = {"n": 0}
+
+    def interrupted(z):
+        calls["n"] += 1
+        if calls["n"] > 150:  # one call per half-step of both ensembles: in chunk 3
+            raise RuntimeError("interrupted")
+        return gaussian(z)
+
+    path = tmp_path / "run.h5"
+    with pytest.raises(RuntimeError, match="interrupted"):
+        run_ensembles(interrupted, starts, max_steps=100, backend=path, **settings)
+    assert capsys.readouterr().out == ""  # emcee's wrapper would print the walkers
+    with h5py.File(path, "r") as f:
+        steps = [int(f[g].attrs["iteration"]) for g in ("ensemble_0", "ensemble_1")]
+    assert steps[0] == steps[1] and 60 < steps[0] < 90
+    resumed = run_ensembles(gaussian, starts, max_steps=100, backend=path, resume=True, **settings)
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
+
+
+def test_ensembles_share_each_call_and_keep_the_chains_they_have_alone():
+    """K ensembles make one log_prob call per half-step (K·W/2 walkers), and each chain is
+    bitwise the one plain emcee gives that ensemble alone with the same seed and moves."""
+    import emcee
+
+    k, w, steps = 3, 8, 40
+    starts = _starts(k=k, w=w)
+    sizes = []
+
+    def counted(z):
+        sizes.append(len(z))
+        return gaussian(z)
+
+    run = run_ensembles(counted, starts, seed=9, max_steps=steps, chunk=steps, min_ess=1e9)
+    # The starts are checked ensemble by ensemble; then one call for all initial states, and
+    # one per half-step.
+    assert sizes == [w] * k + [k * w] + [k * w // 2] * (2 * steps)
+    for e, child in enumerate(np.random.SeedSequence(9).spawn(k)):
+        moves = [(getattr(emcee.moves, name)(), weight) for name, weight in MOVES]
+        alone = emcee.EnsembleSampler(w, 2, gaussian, moves=moves, vectorize=True)
+        alone.random_state = np.random.RandomState(np.random.MT19937(child)).get_state()
+        alone.run_mcmc(starts[e], steps, progress=False)
+        kept = np.swapaxes(alone.get_chain()[run.burn :: run.thin], 0, 1)
+        np.testing.assert_array_equal(run.chains[e * w : (e + 1) * w], kept)
+
+
+def test_backend_file_is_readable_by_stock_emcee(tmp_path):
+    import emcee
+
+    path = tmp_path / "run.h5"
+    r = run_ensembles(gaussian, _starts(k=2, w=8), seed=3, max_steps=50, chunk=20, backend=path)
+    stock = emcee.backends.HDFBackend(str(path), name="ensemble_1", read_only=True)
+    assert stock.iteration == 50 and stock.shape == (8, 2)
+    chain = stock.get_chain()  # (steps, walkers, P)
+    np.testing.assert_array_equal(chain[r.burn :: r.thin], np.swapaxes(r.chains[8:], 0, 1))
+    np.testing.assert_array_equal(stock.get_log_prob()[r.burn :: r.thin], r.lp[8:].T)
+    np.testing.assert_allclose(stock.accepted / 50, r.acceptance[8:])
+    assert stock.random_state[0] == "MT19937"
+
+
+def test_resume_refuses_missing_foreign_and_mismatched_backends(tmp_path):
+    starts = _starts(k=2, w=8)
+    with pytest.raises(BadInput, match="does not exist"):
+        run_ensembles(
+            gaussian, starts, seed=1, max_steps=10, backend=tmp_path / "x.h5", resume=True
+        )
+    with pytest.raises(BadInput, match="needs a backend"):
+        run_ensembles(gaussian, starts, seed=1, max_steps=10, resume=True)
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f.attrs["something"] = 1
+    with pytest.raises(BadInput, match="not a bayesbrdf sampling backend"):
+        run_ensembles(gaussian, starts, seed=1, max_steps=10, backend=foreign, resume=True)
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    with pytest.raises(BadInput, match="not a readable HDF5 file"):
+        run_ensembles(gaussian, starts, seed=1, max_steps=10, backend=junk, resume=True)
+    path = tmp_path / "run.h5"
+    run_ensembles(gaussian, starts, seed=1, max_steps=10, chunk=10, backend=path)
+    with pytest.raises(BadInput, match="seed = 1, this run has seed = 2"):
+        run_ensembles(gaussian, starts, seed=2, max_steps=20, backend=path, resume=True)
+    with pytest.raises(BadInput, match="n_walkers"):
+        run_ensembles(gaussian, _starts(k=2, w=10), seed=1, max_steps=20, backend=path, resume=True)
+
+
+def test_bad_starts_and_settings():
+    starts = _starts(k=2, w=8)
+    with pytest.raises(BadInput, match="at least 2 ensembles"):
+        run_ensembles(gaussian, starts[:1], seed=0, max_steps=10)
+    with pytest.raises(BadInput, match="at least 2P = 4 walkers"):
+        run_ensembles(gaussian, starts[:, :3], seed=0, max_steps=10)
+    with pytest.raises(BadInput, match="\\(ensembles, walkers, parameters\\)"):
+        run_ensembles(gaussian, starts[0], seed=0, max_steps=10)
+    with pytest.raises(BadInput, match="seed must be"):
+        run_ensembles(gaussian, starts, seed=-1, max_steps=10)
+
+    def half_plane(z):
+        return np.where(z[:, 0] > 0, gaussian(z), -np.inf)
+
+    outside = starts.copy()
+    outside[:, :, 0] = np.abs(outside[:, :, 0]) + 0.1
+    outside[1, 3, 0] = -1.0
+    with pytest.raises(BadInput, match="ensemble 1, walker 3 has log posterior -inf"):
+        run_ensembles(half_plane, outside, seed=0, max_steps=10)
+    collapsed = np.repeat(starts[:, :1], 8, axis=1)
+    with pytest.raises(BadInput, match="not linearly independent"):
+        run_ensembles(gaussian, collapsed, seed=0, max_steps=10)
+
+
+def test_nan_from_log_prob_stops_the_run():
+    def sometimes_nan(z):
+        lp = gaussian(z)
+        return np.where(z[:, 0] > 4.0, np.nan, lp)
+
+    with pytest.raises(WorkFailed, match="log_prob returned nan at .* it must be finite or -inf"):
+        run_ensembles(sometimes_nan, _starts(k=2, w=8), seed=0, max_steps=2000)
+
+
+def test_wrong_log_prob_shape_stops_the_run():
+    with pytest.raises(WorkFailed, match="one value per row"):
+        run_ensembles(lambda z: gaussian(z)[:, None], _starts(k=2, w=8), seed=0, max_steps=5)
+
+
+def test_progress_bar_goes_to_stderr(capsys):
+    r = run_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10, progress=True)
+    assert r.n_steps == 20
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "20/20" in captured.err
+    run_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10)
+    assert capsys.readouterr().err == ""
+
+
+def test_check_points_fall_on_multiples_of_chunk():
+    r = run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=70)
+    assert r.converged and r.n_steps % 70 == 0
+    assert math.isfinite(r.wall_s) and r.wall_s > 0
+
+
+@pytest.mark.parametrize("max_steps", [1, 2, 3, 5])
+def test_very_short_runs_return_draws_and_are_not_converged(max_steps):
+    r = run_ensembles(gaussian, _starts(k=2, w=6), seed=1, max_steps=max_steps, chunk=3)
+    assert r.n_steps == max_steps and r.converged is False
+    assert r.chains.shape[0] == 12 and r.chains.shape[1] >= 1
+    assert 0 <= r.burn < max_steps
+
+
+# ---- moves="surrogate" (bayesbrdf.inference.moves) --------------------------------------------
+TAU_S = 0.3  # σ ~ HalfNormal(0.3), sampled as s = log σ
+
+
+def gaussian_and_scale(z: np.ndarray) -> np.ndarray:
+    """The correlated Gaussian in z[:, :2] times a half-normal σ in ``s = z[:, 2] = log σ``
+    (density of s: σ · p(σ), non-Gaussian): E[σ] = τ √(2/π), E[σ²] = τ²."""
+    s = z[:, 2]
+    return gaussian(z[:, :2]) + s - np.exp(2.0 * s) / (2.0 * TAU_S**2)
+
+
+def _starts3(k=4, w=16, seed=1):
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([_starts(k, 1, seed=seed)[:, 0], rng.normal(-1.5, 0.5, size=k)])
+    return centres[:, None, :] + 1e-3 * rng.normal(size=(k, w, 3))
+
+
+@pytest.mark.parametrize("noise", [(2, 0.0), None], ids=["noise-form", "plain-quadratic"])
+def test_surrogate_moves_sample_the_exact_posterior(noise):
+    """Exact whatever the surrogate: the noise form represents this target exactly, the plain
+    quadratic cannot (s is not Gaussian); both must give the target's moments."""
+    r = run_ensembles(
+        gaussian_and_scale, _starts3(), seed=5, max_steps=1500, chunk=100, min_ess=4000,
+        names=["a", "b", "s"], moves="surrogate", noise=noise,
+    )  # fmt: skip
+    assert r.converged is True and r.burn >= 200  # the pilot and the first transitions
+    x = r.chains.reshape(-1, 3)
+    sigma = np.exp(x[:, 2])
+    ess = np.array([r.diagnostics["parameters"][n]["ess_bulk"] for n in "abs"])
+    truth = [MEAN[0], MEAN[1], TAU_S * math.sqrt(2.0 / math.pi)]
+    sds = [1.0, 2.0, TAU_S * math.sqrt(1.0 - 2.0 / math.pi)]
+    estimates = [x[:, 0].mean(), x[:, 1].mean(), sigma.mean()]
+    for est, mu, sd, n in zip(estimates, truth, sds, ess, strict=True):
+        assert abs(est - mu) < 4.0 * sd / math.sqrt(n)
+    assert np.mean(sigma**2) == pytest.approx(TAU_S**2, rel=0.05)
+    np.testing.assert_allclose(np.cov(x[:, :2].T), COV, rtol=0.1, atol=0.05)
+    info = r.to_dict()
+    assert info["move_set"] == "surrogate" and info["pilot"] == 100
+    assert info["moves"] == [["SurrogateTransition", 0.8], ["DEMove", 0.16], ["StretchMove", 0.04]]
+    assert all(s["fitted"] for s in info["surrogates"])
+    if noise is not None:  # the exact form: transitions are (nearly) independent draws
+        assert all(s["transition_acceptance"] > 0.95 for s in info["surrogates"])
+        assert all(s["error_sd"] < 1e-6 for s in info["surrogates"])
+
+
+def test_surrogate_moves_need_far_fewer_steps_per_effective_sample():
+    settings = dict(seed=5, max_steps=600, chunk=600, min_ess=1e9, names=["a", "b", "s"])
+    plain = run_ensembles(gaussian_and_scale, _starts3(), **settings)
+    fast = run_ensembles(
+        gaussian_and_scale, _starts3(), moves="surrogate", noise=(2, 0.0), **settings
+    )
+    per_step = {}  # bulk ESS per step after burn-in (the burn-in and thinning differ)
+    for name, r in (("plain", plain), ("fast", fast)):
+        ess = min(p["ess_bulk"] for p in r.diagnostics["parameters"].values())
+        per_step[name] = ess / (r.n_steps - r.burn)
+    assert per_step["fast"] > 5.0 * per_step["plain"]
+    assert np.max(fast.tau) < np.max(plain.tau) / 3.0
+
+
+def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
+    starts = _starts3(k=2, w=8)
+    settings = dict(seed=21, min_ess=1e9, moves="surrogate", pilot=30, noise=(2, 0.0))
+    full = run_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=40, **settings)
+    other_chunks = run_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=75, **settings)
+    np.testing.assert_array_equal(other_chunks.chains[:, -50:], full.chains[:, -50:])
+    path = tmp_path / "run.h5"
+    first = run_ensembles(
+        gaussian_and_scale, starts, max_steps=70, chunk=40, backend=path, **settings
+    )
+    with h5py.File(path, "r") as f:
+        assert f.attrs["moves"] == "surrogate"
+        assert f["ensemble_0"].attrs["surrogate_fitted"] == 1
+        assert f["ensemble_0"].attrs["surrogate_step"] == 60  # refitted at 2 x pilot
+    assert first.n_steps == 70
+    resumed = run_ensembles(
+        gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.lp, full.lp)
+    with pytest.raises(BadInput, match="pilot = 30, this run has pilot = 40"):
+        run_ensembles(
+            gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
+            **{**settings, "pilot": 40},
+        )  # fmt: skip
+    with pytest.raises(BadInput, match="moves = surrogate, this run has moves = de-stretch"):
+        run_ensembles(
+            gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
+            seed=21, min_ess=1e9,
+        )  # fmt: skip
+
+
+def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
+    r = run_ensembles(
+        gaussian_and_scale, _starts3(k=2, w=6), seed=1, max_steps=60, chunk=60, min_ess=1e9,
+        moves="surrogate", pilot=4,
+    )  # fmt: skip
+    assert r.n_steps == 60
+    assert [s["fitted"] for s in r.to_dict()["surrogates"]] == [False, False]
+
+
+def test_bad_move_settings():
+    with pytest.raises(BadInput, match="unknown move set 'hmc'"):
+        run_ensembles(gaussian_and_scale, _starts3(), seed=0, max_steps=10, moves="hmc")
+    with pytest.raises(BadInput, match="pilot must be >= 4 and below max_steps = 100, got 100"):
+        run_ensembles(
+            gaussian_and_scale, _starts3(), seed=0, max_steps=100, moves="surrogate", pilot=100
+        )

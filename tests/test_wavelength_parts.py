@@ -1,0 +1,487 @@
+"""The wavelength test's pieces against known truth: paired differences, verdict rules, the b
+ratios each hypothesis predicts (checked on the physics), knee check, lobe curves, the figure."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.physics.lobes import evaluate_components
+from bayesbrdf.physics.model import DEFAULT_WAVELENGTHS, ModelSpec
+from bayesbrdf.physics.spectral import band_centroids
+from bayesbrdf.wavelength import (
+    DSE_FACTOR,
+    HYPOTHESES,
+    VERDICTS,
+    compare_hypotheses,
+    decide,
+    diffraction_cells,
+    hypothesis_specs,
+    knee_check,
+    lobe_curves,
+    map_parameters,
+    nesting_warnings,
+    paired_difference,
+    predicted_ratios,
+    ratio_summary,
+)
+
+BASE = ModelSpec.parse("lambert+ggx")
+LAM_R, LAM_G, LAM_B = DEFAULT_WAVELENGTHS
+
+
+# ---- paired differences -------------------------------------------------------------------------
+
+
+def test_paired_difference_known_values():
+    n = 400
+    a = np.linspace(-3.0, 1.0, n)
+    assert paired_difference(a + 0.25, a) == pytest.approx((0.25 * n, 0.0), abs=1e-9)
+    d = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)  # mean 0, std 1
+    delta, dse = paired_difference(a + 2.0 + d, a)
+    assert delta == pytest.approx(2.0 * n)
+    assert dse == pytest.approx(math.sqrt(n))
+
+
+def test_paired_difference_is_not_the_difference_of_ses():
+    """Correlated pointwise ELPDs: the paired dse is far below sqrt(se_a² + se_b²)."""
+    rng = np.random.default_rng(0)
+    common = rng.normal(0.0, 5.0, 1000)
+    a, b = common + rng.normal(0.1, 0.1, 1000), common
+    _, dse = paired_difference(a, b)
+    cmp = compare_hypotheses({"H_lambda": a, "H_0": b, "H_free": b})
+    naive = math.hypot(cmp["elpd"]["H_lambda"]["se"], cmp["elpd"]["H_0"]["se"])
+    assert dse == pytest.approx(math.sqrt(1000) * np.std(a - b))
+    assert dse < naive / 20
+
+
+def test_paired_difference_refuses_unpaired_or_nan():
+    with pytest.raises(ValueError):
+        paired_difference(np.zeros(3), np.zeros(4))
+    with pytest.raises(ValueError):
+        paired_difference(np.array([0.0, np.nan]), np.zeros(2))
+
+
+def test_compare_hypotheses_keys_and_orientation():
+    rng = np.random.default_rng(1)
+    e = {h: rng.normal(size=50) for h in HYPOTHESES}
+    cmp = compare_hypotheses(e)
+    assert set(cmp["elpd"]) == set(HYPOTHESES)
+    assert set(cmp["delta"]) == {"H_lambda-H_0", "H_free-H_lambda", "H_free-H_0"}
+    assert cmp["delta"]["H_free-H_0"]["delta"] == pytest.approx(e["H_free"].sum() - e["H_0"].sum())
+    assert cmp["elpd"]["H_0"]["se"] == pytest.approx(math.sqrt(50) * e["H_0"].std())
+
+
+# ---- verdict ------------------------------------------------------------------------------------
+
+
+def _cmp(elpd: dict, dse: float | dict = 10.0):
+    pairs = {}
+    for a, b in (("H_lambda", "H_0"), ("H_free", "H_lambda"), ("H_free", "H_0")):
+        s = dse[f"{a}-{b}"] if isinstance(dse, dict) else dse
+        pairs[f"{a}-{b}"] = {"delta": elpd[a] - elpd[b], "dse": s}
+    return elpd, pairs
+
+
+@pytest.mark.parametrize(
+    ("elpd", "expected"),
+    [
+        ({"H_lambda": 100.0, "H_0": 0.0, "H_free": 110.0}, "consistent"),  # free within 2 dse
+        ({"H_lambda": 0.0, "H_0": 100.0, "H_free": 95.0}, "wavelength-independent"),
+        ({"H_lambda": 0.0, "H_0": 50.0, "H_free": 200.0}, "inconsistent"),
+        ({"H_lambda": 100.0, "H_0": 0.0, "H_free": 200.0}, "inconsistent"),  # not consistent
+        ({"H_lambda": 10.0, "H_0": 0.0, "H_free": 5.0}, "inconclusive"),  # 10 < 2 dse
+        ({"H_lambda": 0.0, "H_0": 0.0, "H_free": 30.0}, "inconsistent"),
+        ({"H_lambda": 0.0, "H_0": 30.0, "H_free": 30.0}, "wavelength-independent"),
+    ],
+)
+def test_decide_rules(elpd, expected):
+    verdict, reasons = decide(*_cmp(elpd), n_cells=1000)
+    assert verdict == expected
+    assert reasons
+
+
+def test_decide_uses_the_paired_dse_of_each_pair():
+    elpd = {"H_lambda": 100.0, "H_0": 0.0, "H_free": 100.0}
+    big = {"H_lambda-H_0": 60.0, "H_free-H_lambda": 1.0, "H_free-H_0": 1.0}
+    assert decide(*_cmp(elpd, big), n_cells=1000)[0] == "inconclusive"  # 100 < 2·60
+    small = dict(big, **{"H_lambda-H_0": 40.0})
+    assert decide(*_cmp(elpd, small), n_cells=1000)[0] == "consistent"
+
+
+def test_nesting_warnings_flag_an_h_free_below_the_models_it_nests():
+    n = {"H_lambda": 11, "H_0": 11, "H_free": 17}
+    # H_free 5 below H_lambda at dse 2.4 (metal-diffraction at 600 steps): the price of its 6
+    # extra parameters, no warning; 110 below at dse 53.5 (alum-bronze): 6 + 2 x 53.5 = 113 > 110.
+    for d, dse in ((-5.0, 2.4), (-110.0, 53.5)):
+        delta = {
+            "H_lambda-H_0": {"delta": 1750.0, "dse": 67.7},
+            "H_free-H_lambda": {"delta": d, "dse": dse},
+            "H_free-H_0": {"delta": 1640.2, "dse": 76.7},
+        }
+        assert nesting_warnings(delta, n) == []
+    delta["H_free-H_lambda"] = {"delta": -120.0, "dse": 53.5}
+    (w,) = nesting_warnings(delta, n)
+    assert "nests H_lambda" in w and "lower by 120" in w and "6 extra" in w
+    # either orientation of a pair
+    flipped = {"H_lambda-H_free": {"delta": 120.0, "dse": 53.5}, "H_0-H_free": {"delta": 9.0,
+               "dse": 1.0}, "H_lambda-H_0": {"delta": 111.0, "dse": 50.0}}  # fmt: skip
+    assert [w.split(" but")[0] for w in nesting_warnings(flipped, n)] == [
+        "H_free nests H_lambda",
+        "H_free nests H_0",
+    ]
+
+
+def test_decide_small_region_and_knee_make_it_inconclusive():
+    elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
+    assert decide(*_cmp(elpd), n_cells=200)[0] == "consistent"
+    verdict, reasons = decide(*_cmp(elpd), n_cells=199)
+    assert verdict == "inconclusive"
+    assert "too small" in reasons[0] and "would say consistent" in reasons[-1]
+    verdict, reasons = decide(*_cmp(elpd), n_cells=5000, knee_in_range=False)
+    assert verdict == "inconclusive" and "knee" in reasons[0]
+    assert decide(*_cmp(elpd), n_cells=5000, knee_in_range=True)[0] == "consistent"
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(-50.0, 50.0), min_size=3, max_size=3),
+    st.lists(st.floats(0.0, 20.0), min_size=3, max_size=3),
+)
+def test_decide_matches_the_definitions(values, dses):
+    """Each definite verdict holds exactly when its §7 condition does, and they exclude."""
+    elpd = dict(zip(HYPOTHESES, values, strict=True))
+    keys = ("H_lambda-H_0", "H_free-H_lambda", "H_free-H_0")
+    elpd, delta = _cmp(elpd, dict(zip(keys, dses, strict=True)))
+
+    def diff(a, b):
+        if a == b:
+            return 0.0, 0.0
+        if f"{a}-{b}" in delta:
+            return delta[f"{a}-{b}"]["delta"], delta[f"{a}-{b}"]["dse"]
+        return -delta[f"{b}-{a}"]["delta"], delta[f"{b}-{a}"]["dse"]
+
+    best = max(HYPOTHESES, key=elpd.get)
+    k = DSE_FACTOR
+
+    def near(h):
+        return diff(best, h)[0] <= k * diff(best, h)[1]
+
+    def beats(a, b):
+        return diff(a, b)[0] > k * diff(a, b)[1]
+
+    cond = {
+        "consistent": near("H_lambda") and beats("H_lambda", "H_0"),
+        "wavelength-independent": beats("H_0", "H_lambda") and near("H_0"),
+        "inconsistent": beats("H_free", "H_lambda") and beats("H_free", "H_0"),
+    }
+    assert sum(cond.values()) <= 1
+    verdict, _ = decide(elpd, delta, n_cells=10_000)
+    assert verdict in VERDICTS
+    expected = next((v for v, c in cond.items() if c), "inconclusive")
+    assert verdict == expected
+
+
+# ---- hypotheses and their parametrisation -------------------------------------------------------
+
+
+def test_hypothesis_specs():
+    specs = hypothesis_specs(BASE)
+    assert [specs[h].name for h in HYPOTHESES] == [
+        "lambert+ggx+diffraction",
+        "lambert+ggx+diffraction-achromatic",
+        "lambert+ggx+diffraction-free",
+    ]
+    # A §7 diffraction effect in the base is replaced; options carry over.
+    free = ModelSpec.parse(
+        "lambert+ggx+diffraction", channel_amplitudes="free", free_wavelengths=True
+    )
+    specs = hypothesis_specs(free)
+    assert specs["H_free"].name.endswith("diffraction-free")
+    assert "psd_A_R" in specs["H_lambda"].parameter_names
+    assert "psd_A_R" in specs["H_0"].parameter_names
+    assert specs["H_lambda"].free_wavelengths
+    assert not specs["H_0"].free_wavelengths and not specs["H_free"].free_wavelengths
+    assert "lambda_R_over_G" not in specs["H_free"].parameter_names
+
+
+@pytest.mark.parametrize(
+    ("model", "options", "match"),
+    [
+        ("lambert+ggx+rayleigh-rice", {}, "rayleigh-rice"),
+        ("lambert+auto", {}, "auto"),
+        ("lambert+ggx", {"spectral": "bands:9", "free_wavelengths": True}, "effective"),
+    ],
+)
+def test_hypothesis_specs_refuses(model, options, match):
+    with pytest.raises(BadInput, match=match):
+        hypothesis_specs(ModelSpec.parse(model, **options))
+
+
+def _params(spec: ModelSpec, rng) -> dict:
+    p = {}
+    for n in spec.parameter_names:
+        if n.startswith("kd_"):
+            p[n] = rng.uniform(0.01, 0.2)
+        elif n == "alpha":
+            p[n] = 0.1
+        elif n == "ks":
+            p[n] = 1.0
+        elif n.startswith("F0_"):
+            p[n] = 0.8
+        elif n.startswith("psd_A"):
+            p[n] = rng.uniform(1.0, 6.0)
+        elif n.startswith("psd_b"):
+            p[n] = rng.uniform(0.5, 4.0)
+        elif n.startswith("psd_c"):
+            p[n] = rng.uniform(1.5, 3.5)
+        elif n == "lambda_R_over_G":
+            p[n] = 1.1
+        elif n == "lambda_B_over_G":
+            p[n] = 0.9
+    return p
+
+
+def _diffraction(spec, params):
+    rng = np.random.default_rng(7)
+    th, td = rng.uniform(0.0, 1.3, 200), rng.uniform(0.0, 1.3, 200)
+    return evaluate_components(spec, params, th, td, np.zeros(200))["diffraction"]
+
+
+@pytest.mark.parametrize("source", ["H_lambda", "H_0"])
+@pytest.mark.parametrize("amplitudes", ["shared", "free"])
+@pytest.mark.parametrize("free_wl", [False, True])
+def test_map_parameters_into_h_free_is_exact(source, amplitudes, free_wl):
+    """H_free contains H_λ and H_0: the mapped parameters give the same lobe in every channel."""
+    base = ModelSpec.parse("lambert+ggx", channel_amplitudes=amplitudes, free_wavelengths=free_wl)
+    specs = hypothesis_specs(base)
+    p = _params(specs[source], np.random.default_rng(3))
+    q = map_parameters(p, specs[source], specs["H_free"])
+    np.testing.assert_allclose(
+        _diffraction(specs["H_free"], q), _diffraction(specs[source], p), rtol=1e-12
+    )
+
+
+def test_h0_predicts_b_ratios_of_the_wavelength_ratios():
+    """Under H_0 the H_free parametrisation has b_c = b λ_c/λ_G (the stated prediction)."""
+    specs = hypothesis_specs(BASE)
+    p = _params(specs["H_0"], np.random.default_rng(4))
+    q = map_parameters(p, specs["H_0"], specs["H_free"])
+    assert q["psd_b_R"] / q["psd_b_G"] == pytest.approx(LAM_R / LAM_G)
+    assert q["psd_b_B"] / q["psd_b_G"] == pytest.approx(LAM_B / LAM_G)
+    q = map_parameters(_params(specs["H_lambda"], np.random.default_rng(5)), specs["H_lambda"],
+                       specs["H_free"])  # fmt: skip
+    assert q["psd_b_R"] / q["psd_b_G"] == pytest.approx(1.0)
+    pred = predicted_ratios(specs["H_lambda"])
+    assert pred["b_R/b_G"] == {"H_lambda": 1.0, "H_0": pytest.approx(LAM_R / LAM_G)}
+    assert pred["b_B/b_G"]["H_0"] == pytest.approx(0.444 / 0.526)
+
+
+def test_map_parameters_h_lambda_to_h0_keeps_the_g_channel():
+    specs = hypothesis_specs(BASE)
+    p = _params(specs["H_lambda"], np.random.default_rng(6))
+    q = map_parameters(p, specs["H_lambda"], specs["H_0"])
+    assert set(q) == set(specs["H_0"].parameter_names)
+    np.testing.assert_allclose(
+        _diffraction(specs["H_0"], q)[:, 1], _diffraction(specs["H_lambda"], p)[:, 1], rtol=1e-12
+    )
+
+
+def test_predicted_ratios_bands_and_free_wavelengths():
+    spec = hypothesis_specs(ModelSpec.parse("lambert+ggx", spectral="bands:9"))["H_lambda"]
+    c = band_centroids(9)
+    pred = predicted_ratios(spec)
+    assert pred["b_R/b_G"]["H_0"] == pytest.approx(c[0] / c[1])
+    assert pred["b_B/b_G"]["H_lambda"] == 1.0
+    spec = hypothesis_specs(ModelSpec.parse("lambert+ggx", free_wavelengths=True))["H_lambda"]
+    pred = predicted_ratios(spec, (1.0, 1.0))  # sampled ratios 1: H_λ coincides with H_0
+    assert pred["b_R/b_G"]["H_lambda"] == pytest.approx(pred["b_R/b_G"]["H_0"])
+
+
+# ---- posterior-based pieces on fake runs with known draws ---------------------------------------
+
+
+def _fake_fit(spec: ModelSpec, draws: dict, det=None, reduced=None):
+    import xarray as xr
+
+    post = xr.Dataset(
+        {n: (("chain", "draw"), np.asarray(v).reshape(4, -1)) for n, v in draws.items()}
+    )
+    run = xr.DataTree.from_dict({"posterior": post})
+    return SimpleNamespace(run=run, spec=spec, dettest=det, reduced=reduced)
+
+
+def _fake_det(x_lo=0.1, x_hi=1.2):
+    th = np.linspace(0.0, 1.5, 90)
+    td = np.linspace(0.0, 1.5, 90)
+    x = 2.0 * np.sin(th)[:, None] * np.cos(td)[None, :]
+    inside = (x > x_lo) & (x < x_hi)
+    valid = np.broadcast_to(inside[..., None], (90, 90, 3)).copy()
+    return SimpleNamespace(
+        theta_h=th,
+        theta_d=td,
+        valid=valid,
+        prior=np.full((90, 90, 3), 0.95),
+        delta=np.full((90, 90), 0.5),
+    )
+
+
+def test_diffraction_cells_are_the_count_cells():
+    from bayesbrdf.dettest.derivatives import n_diffraction_cells
+
+    det = _fake_det()
+    det.prior[:10] = 0.5
+    det.delta[:, :5] = 0.2
+    cells = diffraction_cells(det)
+    assert cells[..., 0].sum() == n_diffraction_cells(det)
+    assert not cells[:10].any() and not cells[:, :5].any()
+
+
+def test_ratio_summary_contains_generating_ratios():
+    rng = np.random.default_rng(8)
+    specs = hypothesis_specs(BASE)
+    n = 4000
+    b_g = rng.lognormal(np.log(2.0), 0.02, n)
+    free = _fake_fit(
+        specs["H_free"],
+        {"psd_b_R": 2.0 * b_g * rng.lognormal(0, 0.01, n), "psd_b_G": b_g,
+         "psd_b_B": 0.5 * b_g * rng.lognormal(0, 0.01, n)},
+    )  # fmt: skip
+    lam = _fake_fit(specs["H_lambda"], {"psd_b": b_g})
+    ratios, wl = ratio_summary({"H_free": free, "H_lambda": lam})
+    assert wl is None
+    r, b = ratios["b_R/b_G"], ratios["b_B/b_G"]
+    assert r["hdi_low"] < 2.0 < r["hdi_high"] and b["hdi_low"] < 0.5 < b["hdi_high"]
+    assert r["hdi_high"] - r["hdi_low"] == pytest.approx(2 * 1.88 * 0.02, rel=0.15)
+    assert r["mean"] == pytest.approx(2.0, rel=0.005)
+    assert r["H_lambda"] == 1.0 and r["H_0"] == pytest.approx(LAM_R / LAM_G)
+
+
+def test_ratio_summary_reports_sampled_wavelengths():
+    rng = np.random.default_rng(9)
+    specs = hypothesis_specs(ModelSpec.parse("lambert+ggx", free_wavelengths=True))
+    n = 4000
+    lam = _fake_fit(
+        specs["H_lambda"],
+        {"psd_b": np.full(n, 2.0), "lambda_R_over_G": rng.normal(1.0, 0.01, n),
+         "lambda_B_over_G": rng.normal(1.0, 0.01, n)},
+    )  # fmt: skip
+    free = _fake_fit(specs["H_free"], {f"psd_b_{c}": np.full(n, 2.0) for c in "RGB"})
+    ratios, wl = ratio_summary({"H_free": free, "H_lambda": lam})
+    v = wl["lambda_R/lambda_G"]
+    assert v["hdi_low"] < 1.0 < v["hdi_high"] and v["H_0"] == 1.0
+    assert v["assumed"] == pytest.approx(LAM_R / LAM_G)
+    # Sampled ratios near 1 make H_λ predict H_0's b ratios.
+    assert ratios["b_R/b_G"]["H_lambda"] == pytest.approx(LAM_R / LAM_G, rel=0.005)
+
+
+@pytest.mark.parametrize(("b", "inside"), [(2.0, True), (0.05, False), (100.0, False)])
+def test_knee_check(b, inside):
+    specs = hypothesis_specs(ModelSpec.parse("lambert+ggx", channel_amplitudes="free"))
+    det = _fake_det(0.1, 1.2)  # f from 0.1/0.645 = 0.155 to 1.2/0.444 = 2.7 1/µm
+    rng = np.random.default_rng(10)
+    draws = {"psd_b": b * rng.lognormal(0.0, 0.05, 4000)}
+    fits = {h: _fake_fit(specs[h], draws) for h in ("H_lambda", "H_0")}
+    res = knee_check(fits, det)
+    assert res["in_range"] is inside
+    lo, hi = res["f_range"]["H_lambda"]["R"]
+    assert lo == pytest.approx(0.1 / LAM_R, rel=0.05) and hi == pytest.approx(1.2 / LAM_R, rel=0.05)
+    assert res["f_range"]["H_0"]["R"][1] == pytest.approx(1.2 / LAM_G, rel=0.05)
+    assert res["knee_f"]["H_lambda"]["mean"] == pytest.approx(1.0 / b, rel=0.02)
+
+
+@pytest.mark.parametrize("spectral", ["effective", "bands:9"])
+@pytest.mark.parametrize("hyp", ["H_lambda", "H_0"])
+def test_lobe_curves_match_the_physics(spectral, hyp):
+    """The figure's curve at f in channel c is the model's lobe at x = f λ_c."""
+    spec = hypothesis_specs(ModelSpec.parse("lambert+ggx", spectral=spectral))[hyp]
+    p = _params(spec, np.random.default_rng(11))
+    draws = {n: np.full(8, v) for n, v in p.items()}
+    fit = _fake_fit(spec, draws)
+    f = np.geomspace(0.05, 3.0, 25)
+    curves = lobe_curves(fit, f)
+    assert curves.shape == (8, 3, 25)
+    lam = band_centroids(9) if spectral != "effective" else np.array(DEFAULT_WAVELENGTHS)
+    for c in range(3):
+        x = f * lam[c]
+        th = np.arcsin(np.clip(x / 2.0, 0.0, 1.0))
+        ok = x < 1.99
+        expected = evaluate_components(spec, p, th[ok], 0.0, 0.0)["diffraction"][:, c]
+        np.testing.assert_allclose(curves[0, c, ok], expected, rtol=1e-10)
+
+
+def test_plot_wavelength_writes_two_panels_per_source(tmp_path):
+    from bayesbrdf.plots.domain import plot_wavelength
+    from bayesbrdf.wavelength import FigureData
+
+    rng = np.random.default_rng(12)
+    f_grid = np.geomspace(0.1, 4.0, 50)
+    lobe = 5.0 / (1.0 + 4.0 * f_grid**2) ** 1.75
+    xs = [rng.uniform(0.1, 1.5, 300) for _ in range(3)]
+    lam = np.array(DEFAULT_WAVELENGTHS)
+    data = FigureData(
+        name="test",
+        verdict="consistent",
+        x=xs,
+        f=[xs[c] / lam[c] for c in range(3)],
+        rho=[5.0 / (1.0 + 4.0 * (xs[c] / lam[c]) ** 2) ** 1.75 + 0.01 for c in range(3)],
+        wavelengths=lam,
+        f_grid=f_grid,
+        lobe_mean=np.tile(lobe, (3, 1)),
+        lobe_low=np.tile(0.9 * lobe, (3, 1)),
+        lobe_high=np.tile(1.1 * lobe, (3, 1)),
+        floor=np.array([0.01, 0.01, 0.01]),
+        n_cells=300,
+    )
+    out = tmp_path / "w.png"
+    fig = plot_wavelength([data, data], path=out)
+    axes = fig.get_axes()
+    assert len(axes) == 4
+    assert all(ax.get_xscale() == "log" and ax.get_yscale() == "log" for ax in axes)
+    assert "f = " in axes[0].get_xlabel() and "x = " in axes[1].get_xlabel()
+    assert out.stat().st_size > 10_000 and [p.name for p in tmp_path.iterdir()] == ["w.png"]
+
+
+def test_plot_wavelength_tick_labels_of_a_short_span_do_not_overlap():
+    """Around a decade, matplotlib labels minor ticks (2×10⁻¹, 3×10⁻¹…): they collided."""
+    from bayesbrdf.plots.domain import plot_wavelength
+    from bayesbrdf.wavelength import FigureData
+
+    lam = np.array(DEFAULT_WAVELENGTHS)
+    xs = [np.geomspace(0.15, 2.0, 40) for _ in range(3)]
+    f_grid = np.geomspace(0.15 / lam[0], 2.0 / lam[2], 30)
+    lobe = 1.0 / (1.0 + f_grid**2)
+    data = FigureData(
+        name="short",
+        verdict="inconclusive",
+        x=xs,
+        f=[xs[c] / lam[c] for c in range(3)],
+        rho=[1.0 / (1.0 + (xs[c] / lam[c]) ** 2) for c in range(3)],
+        wavelengths=lam,
+        f_grid=f_grid,
+        lobe_mean=np.tile(lobe, (3, 1)),
+        lobe_low=np.tile(0.9 * lobe, (3, 1)),
+        lobe_high=np.tile(1.1 * lobe, (3, 1)),
+        floor=np.full(3, np.nan),
+        n_cells=40,
+    )
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = plot_wavelength([data])
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    for ax in fig.get_axes():
+        lo, hi = ax.get_xlim()
+        boxes = sorted(
+            (t.get_window_extent(renderer) for t in ax.get_xticklabels(minor=False)
+             + ax.get_xticklabels(minor=True)
+             if t.get_text() and lo <= t.get_position()[0] <= hi),
+            key=lambda b: b.x0,
+        )  # fmt: skip
+        assert len(boxes) >= 2, ax.get_xlabel()  # a reader can still read the scale
+        for a, b in zip(boxes, boxes[1:], strict=False):
+            assert a.x1 <= b.x0, (ax.get_xlabel(), a, b)
