@@ -470,12 +470,27 @@ def _reff(dt: "xarray.DataTree", n_samples: int) -> float:
     return float(min(1.0, np.mean(ess) / n_samples))
 
 
-def compute_loo(dt: "xarray.DataTree") -> "LooResult":
+#: Observations per block of :func:`compute_loo`: bounds the generalised Pareto fit's
+#: (observations, ~38, tail) temporaries to ~80 MB at 500 draws.
+LOO_BLOCK = 2048
+
+
+def compute_loo(dt: "xarray.DataTree", *, block: int = LOO_BLOCK) -> "LooResult":
     """PSIS-LOO of a run, pointwise, with the r_eff of the thinned draws.
 
     Uses :func:`bayesbrdf.inference.psis.psis_loo`, the estimator of ``arviz_stats.loo``
     vectorised over observations (arviz-stats loops over the ~20,000 observations of a MERL
-    fit in Python, which takes about a minute).
+    fit in Python, which takes about a minute), ``block`` observations at a time: every
+    observation's estimate is independent of the others', and whole-run temporaries of the
+    Pareto fit would take ~1.4 GB for a 44 MB run. The log likelihoods are read from the file
+    block by block when ``dt`` is lazily opened.
+
+    Parameters
+    ----------
+    dt : xarray.DataTree
+        A run with a ``log_likelihood`` group.
+    block : int, default :data:`LOO_BLOCK`
+        Observations per block.
 
     Returns
     -------
@@ -486,15 +501,42 @@ def compute_loo(dt: "xarray.DataTree") -> "LooResult":
     BadInput
         When the run has no ``log_likelihood`` group.
     """
-    from bayesbrdf.inference.psis import psis_loo
+    from bayesbrdf.inference.psis import LooResult, psis_loo
 
     if "log_likelihood" not in dt.children:
         raise BadInput("the run has no log_likelihood group; LOO needs one")
     ll = dt["log_likelihood"]
     (var,) = list(ll.data_vars)
-    values = np.asarray(ll[var].values, dtype=float)
-    n_samples = int(values.shape[0] * values.shape[1])
-    return psis_loo(values.reshape(n_samples, -1), reff=_reff(dt, n_samples))
+    da = ll[var]
+    n_samples = int(da.shape[0] * da.shape[1])
+    n_obs = int(np.prod(da.shape[2:], dtype=int))
+    reff = _reff(dt, n_samples)
+    whole = None if da.ndim == 3 else np.asarray(da.values).reshape(n_samples, n_obs)
+    block = max(1, int(block))
+    elpd_i, pareto_k, lppd = [], [], 0.0
+    good_k = float("nan")
+    for start in range(0, n_obs, block):
+        stop = min(start + block, n_obs)
+        if whole is None:  # (chain, draw, obs): read only this block
+            values = da.isel({da.dims[2]: slice(start, stop)}).values
+        else:
+            values = whole[:, start:stop]
+        part = psis_loo(np.asarray(values, dtype=float).reshape(n_samples, -1), reff=reff)
+        elpd_i.append(part.elpd_i)
+        pareto_k.append(part.pareto_k)
+        lppd += part.p_loo + part.elpd
+        good_k = part.good_k
+    elpd_i = np.concatenate(elpd_i)
+    elpd = float(elpd_i.sum())
+    return LooResult(
+        elpd=elpd,
+        se=float(np.sqrt(n_obs * np.var(elpd_i, ddof=1))) if n_obs > 1 else 0.0,
+        p_loo=float(lppd - elpd),
+        elpd_i=elpd_i,
+        pareto_k=np.concatenate(pareto_k),
+        good_k=good_k,
+        n_samples=n_samples,
+    )
 
 
 def loo_summary(dt: "xarray.DataTree") -> dict[str, Any]:
