@@ -32,7 +32,7 @@ from bayesbrdf.io.sources import open_source
 from bayesbrdf.io.synthetic import PRESETS
 from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
 from bayesbrdf.physics.lobes import evaluate_components
-from bayesbrdf.plots.domain import plot_dettest
+from bayesbrdf.plots import plot_dettest
 from bayesbrdf.reduction import reduce_table
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -31,7 +31,7 @@ from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.fitting import FitOptions, with_quick
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.physics.model import ModelSpec
-from bayesbrdf.plots.domain import plot_wavelength
+from bayesbrdf.plots import plot_wavelength
 from bayesbrdf.wavelength import QUICK_MAX_STEPS, wavelength_test
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -549,7 +549,7 @@ def bench_accuracy(
             write_csv(out_dir / "accuracy_vs_time.csv", rows, config)
     files = {}
     if out_dir is not None:
-        from bayesbrdf.plots.domain import plot_accuracy_fronts
+        from bayesbrdf.plots import plot_accuracy_fronts
 
         files["csv"] = str(out_dir / "accuracy_vs_time.csv")
         files["png"] = str(out_dir / "accuracy_vs_time.png")

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from bayesbrdf.io.merl import write_merl
     from bayesbrdf.io.synthetic import PRESETS, synthetic_table
     from bayesbrdf.physics.model import ModelSpec
-    from bayesbrdf.plots.domain import plot_dettest
+    from bayesbrdf.plots import plot_dettest
 
     if args.preset not in PRESETS:
         raise BadInput(f"unknown preset {args.preset!r}; valid: {', '.join(PRESETS)}")
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _posterior_figures(result, out: Path) -> list[str]:
     """Trace, corner (with the truth) and posterior predictive check of the run."""
-    from bayesbrdf.plots.domain import plot_corner, plot_ppc, plot_trace
+    from bayesbrdf.plots import plot_corner, plot_ppc, plot_trace
     from bayesbrdf.prediction import reduced_predictive
 
     paths = [out / "trace.png", out / "corner.png", out / "ppc.png"]

@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     if args.map:
         results[0].save_map(args.map)
     if args.plot:
-        from bayesbrdf.plots.domain import plot_dettest
+        from bayesbrdf.plots import plot_dettest
 
         plot_dettest(results, path=args.plot)
 

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     result = wavelength_test(table, base, options, name=args.source)
     summary = result.summary
     if args.plot:
-        from bayesbrdf.plots.domain import plot_wavelength
+        from bayesbrdf.plots import plot_wavelength
 
         plot_wavelength(result.figure, path=args.plot)
         summary["plot"] = str(args.plot)

@@ -6,7 +6,7 @@ import pytest
 from bayesbrdf.core.table import BRDFTable
 from bayesbrdf.dettest.derivatives import run_dettest
 from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
-from bayesbrdf.plots.domain import plot_dettest
+from bayesbrdf.plots.dettest import plot_dettest
 from bayesbrdf.reduction import reduce_table
 
 
@@ -58,7 +58,7 @@ def test_importing_the_test_and_the_plots_stays_light():
     import sys
 
     code = (
-        "import sys, bayesbrdf.dettest.derivatives, bayesbrdf.plots.domain, bayesbrdf.cli.dettest; "
+        "import sys, bayesbrdf.dettest.derivatives, bayesbrdf.plots.dettest, bayesbrdf.cli.dettest; "
         "heavy = {'matplotlib', 'emcee', 'arviz', 'arviz_base', 'colour', 'numba', 'dask'}; "
         "print(sorted({m.split('.')[0] for m in sys.modules} & heavy))"
     )

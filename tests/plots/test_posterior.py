@@ -13,7 +13,7 @@ from bayesbrdf.core.table import BRDFTable
 from bayesbrdf.dettest.derivatives import run_dettest
 from bayesbrdf.evaluation.render import Rendering
 from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
-from bayesbrdf.plots import domain as plots
+from bayesbrdf.plots import dettest as plots
 from bayesbrdf.prediction import Predictive
 from bayesbrdf.reduction import reduce_table
 
@@ -330,7 +330,7 @@ def test_plot_module_stays_light():
     import sys
 
     code = (
-        "import sys, bayesbrdf.plots.domain, bayesbrdf.evaluation.render, bayesbrdf.prediction, "
+        "import sys, bayesbrdf.plots.dettest, bayesbrdf.evaluation.render, bayesbrdf.prediction, "
         "bayesbrdf.cli.render; "
         "heavy = {'matplotlib', 'emcee', 'arviz', 'arviz_base', 'arviz_stats', 'colour', "
         "'numba', 'dask', 'corner', 'xarray'}; "
