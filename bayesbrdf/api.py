@@ -1,1 +1,534 @@
-"""The public API (placeholder while the layout moves)."""
+"""The public API: one call per pipeline stage, on a source name or a table.
+
+``import bayesbrdf as bb`` exposes these names lazily (:mod:`bayesbrdf` resolves them on first
+use), so importing the package costs numpy only. Each function is a thin, documented entry to
+the stage that does the work; the stages' own modules stay available for finer control.
+
+Examples
+--------
+>>> import bayesbrdf as bb
+>>> table = bb.open_source("synthetic:metal-no-diffraction")
+>>> table.values.shape
+(90, 90, 180, 3)
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from bayesbrdf.core.table import BRDFTable
+from bayesbrdf.physics.model import ModelSpec
+
+if TYPE_CHECKING:
+    import xarray
+
+    from bayesbrdf.dettest.derivatives import DetTest
+    from bayesbrdf.evaluation.render import Rendering
+    from bayesbrdf.fitting import FitOptions
+    from bayesbrdf.wavelength import WavelengthResult
+
+__all__ = [
+    "Run",
+    "derivative_test",
+    "evaluate",
+    "fit",
+    "open_source",
+    "read_run",
+    "render_spheres",
+    "summarize",
+    "wavelength_test",
+]
+
+Source = str | os.PathLike | BRDFTable
+
+
+def open_source(source: str | os.PathLike, **options: Any) -> BRDFTable:
+    """Open a measured, reconstructed or synthetic BRDF as a table on the MERL grid.
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        ``nbrdf:NAME`` (a neural reconstruction of a MERL material, from the data home),
+        ``synthetic:PRESET`` (a material with known parameters) or the path of a MERL
+        ``.binary`` file.
+    **options
+        Passed to :func:`bayesbrdf.io.sources.open_source`: ``nbrdf_weights``,
+        ``synthetic_noise``, ``synthetic_seed``, ``allow_nonfinite``, ``convention``.
+
+    Returns
+    -------
+    BRDFTable
+        Values (90, 90, 180, 3) in 1/sr with their validity mask and provenance.
+
+    Raises
+    ------
+    BadInput
+        For an unknown source, a malformed file or missing reference data.
+
+    See Also
+    --------
+    bayesbrdf.get_data_home : Where ``nbrdf:`` sources are found.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> bb.open_source("synthetic:metal-no-diffraction").provenance["kind"]
+    'synthetic'
+    """
+    from bayesbrdf.io.sources import open_source as _open
+
+    return _open(os.fspath(source), **options)
+
+
+def _table(source: Source) -> BRDFTable:
+    return source if isinstance(source, BRDFTable) else open_source(source)
+
+
+def _spec(model: str | ModelSpec, **model_options: Any) -> ModelSpec:
+    if isinstance(model, ModelSpec):
+        return replace(model, **model_options) if model_options else model
+    return ModelSpec.parse(model, **model_options)
+
+
+def _split_options(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Split keyword options into FitOptions fields and ModelSpec fields (unknown: error)."""
+    from bayesbrdf.core.errors import BadInput
+    from bayesbrdf.fitting import FitOptions
+
+    fit_names = {f.name for f in fields(FitOptions)}
+    model_names = {f.name for f in fields(ModelSpec)} - {"effects", "extra"}
+    unknown = sorted(set(options) - fit_names - model_names)
+    if unknown:
+        raise BadInput(
+            f"unknown option(s) {', '.join(unknown)}; fit options: {', '.join(sorted(fit_names))}"
+            f"; model options: {', '.join(sorted(model_names))}"
+        )
+    fit_opts = {k: v for k, v in options.items() if k in fit_names}
+    model_opts = {k: v for k, v in options.items() if k in model_names}
+    return fit_opts, model_opts
+
+
+class Run:
+    """A posterior run: the arviz DataTree, its summary and its provenance.
+
+    Parameters
+    ----------
+    tree : xarray.DataTree
+        The run as :func:`bayesbrdf.inference.results.build_run` makes it (groups
+        ``posterior``, ``sample_stats``, ``observed_data``, ``constant_data``,
+        ``log_likelihood``; see the arviz page of the docs).
+
+    Attributes
+    ----------
+    tree : xarray.DataTree
+        Hand it to arviz-stats and arviz-plots as it is.
+
+    See Also
+    --------
+    fit : Makes a run.
+    read_run : Reads one from a NetCDF file.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> run = bb.fit("synthetic:metal-no-diffraction", "lambert+ggx", quick=True)  # doctest: +SKIP
+    >>> run.converged, run.summary["parameters"]["alpha"]["mean"]  # doctest: +SKIP
+    (False, 0.08...)
+    """
+
+    def __init__(self, tree: xarray.DataTree) -> None:
+        self.tree = tree
+        self._summary: dict | None = None
+
+    @property
+    def provenance(self) -> dict[str, Any]:
+        """Source, model, sampler settings, convergence diagnostics, versions and timings."""
+        from bayesbrdf.inference.results import run_info
+
+        return run_info(self.tree)
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The run summary (DESIGN §8): parameters, convergence, LOO, micro-geometry."""
+        if self._summary is None:
+            from bayesbrdf.fitting import run_summary
+
+            self._summary = run_summary(self.tree)
+        return self._summary
+
+    @property
+    def converged(self) -> bool:
+        """Whether every parameter passed the convergence rule (nested R-hat and ESS)."""
+        return bool(self.summary["converged"])
+
+    @property
+    def posterior(self) -> xarray.Dataset:
+        """The posterior draws, dims (chain, draw) with chain = walker (coordinate ensemble)."""
+        return self.tree["posterior"].to_dataset()
+
+    def to_netcdf(self, path: str | os.PathLike) -> Path:
+        """Write the run atomically to a NetCDF file; return its path."""
+        from bayesbrdf.inference.results import write_run
+
+        return write_run(path, self.tree)
+
+    def __repr__(self) -> str:
+        s = self.summary
+        loo = s.get("loo") or {}
+        lines = [
+            f"<bayesbrdf.Run {s.get('source')}: {s['model']['model']}>",
+            f"converged {s['converged']}  steps {s['n_steps']}  "
+            f"{s['n_walkers']} walkers x {s['n_ensembles']} ensembles",
+            f"LOO elpd {loo.get('elpd', float('nan')):.1f}  "
+            f"{'reliable' if loo.get('reliable') else 'UNRELIABLE (Pareto k)'}",
+            f"{'parameter':<16}{'mean':>12}{'sd':>12}{'hdi 3%':>12}{'hdi 97%':>12}",
+        ]
+        for name, p in s["parameters"].items():
+            row = [p.get(k, float("nan")) for k in ("mean", "sd", "hdi_3%", "hdi_97%")]
+            lines.append(f"{name:<16}" + "".join(f"{v:>12.5g}" for v in row))
+        if not s["converged"]:
+            lines.append("not converged: do not read these numbers as a posterior")
+        return "\n".join(lines)
+
+
+def fit(
+    source: Source,
+    model: str | ModelSpec = "lambert+ggx+diffraction",
+    *,
+    options: FitOptions | None = None,
+    quick: bool = False,
+    **kwargs: Any,
+) -> Run:
+    """Sample the posterior of a model of one material.
+
+    Parameters
+    ----------
+    source : str, os.PathLike or BRDFTable
+        A source for :func:`open_source`, or a table it returned.
+    model : str or ModelSpec
+        Effects joined by ``+`` (e.g. ``"lambert+ggx+diffraction"``; see
+        :class:`ModelSpec` for every effect), or a spec.
+    options : FitOptions, optional
+        Sampler settings; default ``FitOptions()``.
+    quick : bool
+        Start from the quick settings (:data:`bayesbrdf.fitting.QUICK`): a short but real
+        run, for tests and demos; convergence is still reported honestly.
+    **kwargs
+        Any :class:`FitOptions` field (``seed``, ``max_steps``, ``moves``, ...) or
+        :class:`ModelSpec` option (``fresnel``, ``masking``, ``spectral``, ...).
+
+    Returns
+    -------
+    Run
+        The posterior with its summary and provenance.
+
+    Raises
+    ------
+    BadInput
+        For an unknown option, model or source, or settings out of range.
+
+    See Also
+    --------
+    read_run : Read a run written by :meth:`Run.to_netcdf` or ``bayesbrdf fit``.
+    bayesbrdf.plots : Figures of a run.
+
+    References
+    ----------
+    .. [1] N. Holzschuch and R. Pacanowski, "Identifying diffraction effects in measured
+       reflectances", EGSR 2015.
+    .. [2] D. Foreman-Mackey et al., "emcee: The MCMC Hammer", PASP 125, 2013.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> run = bb.fit("synthetic:metal-diffraction", quick=True, seed=1)  # doctest: +SKIP
+    >>> print(run)  # doctest: +SKIP
+    """
+    from bayesbrdf.fitting import FitOptions, fit_table, with_quick
+
+    fit_opts, model_opts = _split_options(kwargs)
+    spec = _spec(model, **model_opts)
+    opts = options if options is not None else FitOptions()
+    if quick:
+        opts = with_quick(opts)
+    opts = replace(opts, **fit_opts)
+    return Run(fit_table(_table(source), spec, opts).run)
+
+
+def read_run(path: str | os.PathLike) -> Run:
+    """Read a run from a NetCDF file written by :meth:`Run.to_netcdf` or ``bayesbrdf fit``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    Run
+
+    Raises
+    ------
+    BadInput
+        When the file is missing or is not a bayesbrdf run.
+
+    See Also
+    --------
+    fit, summarize
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> run = bb.read_run("run.nc")  # doctest: +SKIP
+    """
+    from bayesbrdf.inference.results import read_run as _read
+
+    return Run(_read(path))
+
+
+def summarize(run: Run | xarray.DataTree, var_names: list[str] | None = None) -> dict:
+    """Posterior mean, sd, 94 % HDI, ESS and R-hat (classic and nested) per parameter.
+
+    Parameters
+    ----------
+    run : Run or xarray.DataTree
+        The run.
+    var_names : list of str, optional
+        Parameters to summarise (default every scalar parameter).
+
+    Returns
+    -------
+    dict
+        ``{name: {"mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "ess_tail", "r_hat",
+        "nested_rhat", "units"}}``.
+
+    See Also
+    --------
+    Run.summary : The whole summary, with convergence and LOO.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> bb.summarize(bb.read_run("run.nc"))["alpha"]["mean"]  # doctest: +SKIP
+    0.08...
+    """
+    from bayesbrdf.inference.results import summarize as _summarize
+
+    return _summarize(getattr(run, "tree", run), var_names)
+
+
+def derivative_test(source: Source, **options: Any) -> DetTest:
+    """The derivative test of Holzschuch & Pacanowski (2015) on one material, cell by cell.
+
+    Parameters
+    ----------
+    source : str, os.PathLike or BRDFTable
+        A source for :func:`open_source`, or a table.
+    **options
+        Passed to :func:`bayesbrdf.dettest.derivatives.run_dettest`: ``threshold``,
+        ``prior`` (``"ratio"`` or ``"threshold"``), ``min_discriminability``, ``tau``,
+        ``pi_min``.
+
+    Returns
+    -------
+    DetTest
+        Per-cell statistic N, its noise, and the prior probability π of diffraction dominance
+        that :func:`fit` uses.
+
+    See Also
+    --------
+    bayesbrdf.plots.plot_dettest : The maps of N and π.
+
+    References
+    ----------
+    .. [1] N. Holzschuch and R. Pacanowski, "Identifying diffraction effects in measured
+       reflectances", EGSR 2015, §3.2 and §4.1.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> det = bb.derivative_test("synthetic:metal-diffraction")
+    >>> det.to_json()["n_diffraction_cells"] > 0
+    True
+    """
+    from bayesbrdf.dettest.derivatives import run_dettest
+    from bayesbrdf.reduction import reduce_table
+
+    table = _table(source)
+    options.setdefault("name", table.name)
+    return run_dettest(reduce_table(table), **options)
+
+
+def wavelength_test(
+    source: Source,
+    model: str | ModelSpec = "lambert+ggx",
+    *,
+    options: FitOptions | None = None,
+    quick: bool = False,
+    **kwargs: Any,
+) -> WavelengthResult:
+    """Is the wavelength dependence of S(f) consistent across R, G and B? (DESIGN §7).
+
+    Fits three hypotheses that share ``model``'s specular lobe — H_λ (one PSD, scaled by
+    wavelength), H_0 (no diffraction) and H_free (a PSD per channel) — compares them by
+    PSIS-LOO and gives a verdict, ``inconclusive`` when the diagnostics do not allow one.
+
+    Parameters
+    ----------
+    source : str, os.PathLike or BRDFTable
+        A source for :func:`open_source`, or a table.
+    model : str or ModelSpec
+        The base model, without a diffraction effect (default ``"lambert+ggx"``).
+    options : FitOptions, optional
+        Sampler settings for the three fits.
+    quick : bool
+        Start from the quick settings (:data:`bayesbrdf.fitting.QUICK`).
+    **kwargs
+        :class:`FitOptions` fields or :class:`ModelSpec` options, as for :func:`fit`.
+
+    Returns
+    -------
+    WavelengthResult
+        The verdict, the LOO comparison, the three fits' summaries and figure 2(a)'s data.
+
+    See Also
+    --------
+    fit, bayesbrdf.plots.plot_wavelength
+
+    References
+    ----------
+    .. [1] A. Vehtari, A. Gelman and J. Gabry, "Practical Bayesian model evaluation using
+       leave-one-out cross-validation and WAIC", Statistics and Computing 27, 2017.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> res = bb.wavelength_test("synthetic:metal-diffraction", quick=True)  # doctest: +SKIP
+    >>> res.summary["verdict"]  # doctest: +SKIP
+    """
+    from bayesbrdf.fitting import FitOptions, with_quick
+    from bayesbrdf.wavelength import wavelength_test as _test
+
+    fit_opts, model_opts = _split_options(kwargs)
+    opts = options if options is not None else FitOptions()
+    if quick:
+        opts = with_quick(opts)
+    opts = replace(opts, **fit_opts)
+    return _test(_table(source), _spec(model, **model_opts), opts)
+
+
+def evaluate(
+    model: str | ModelSpec,
+    parameters: dict[str, float],
+    theta_h: Any,
+    theta_d: Any,
+    phi_d: Any,
+    **model_options: Any,
+) -> np.ndarray:
+    """A model's BRDF (1/sr, per channel) at half/difference angles (radians).
+
+    Parameters
+    ----------
+    model : str or ModelSpec
+        The model.
+    parameters : dict
+        Every parameter of the model by name (DESIGN §2.6).
+    theta_h, theta_d, phi_d : array_like
+        Half and difference angles (Rusinkiewicz), broadcast together.
+    **model_options
+        :class:`ModelSpec` options (``fresnel``, ``masking``, ...).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``broadcast_shape + (3,)``, finite and >= 0; 0 below the horizon.
+
+    See Also
+    --------
+    bayesbrdf.physics.lobes.evaluate_components : The lobes one by one.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> rho = bb.evaluate("lambert", {"kd_R": 0.5, "kd_G": 0.5, "kd_B": 0.5}, 0.1, 0.2, 1.0)
+    >>> bool(abs(rho[0] - 0.5 / 3.141592653589793) < 1e-12)
+    True
+    """
+    from bayesbrdf.physics.lobes import evaluate as _evaluate
+
+    return _evaluate(_spec(model, **model_options), parameters, theta_h, theta_d, phi_d)
+
+
+def render_spheres(
+    source: Source,
+    run: Run | xarray.DataTree | None = None,
+    *,
+    n_draws: int = 32,
+    seed: int = 0,
+    **options: Any,
+) -> Rendering:
+    """Render a material and its fitted model on spheres under directional lights.
+
+    Parameters
+    ----------
+    source : str, os.PathLike or BRDFTable
+        The measured material.
+    run : Run or xarray.DataTree, optional
+        A fit of it: the model is rendered at the posterior mean, and the posterior sd over
+        ``n_draws`` draws is a third image. Without it, a synthetic source's generating
+        parameters are used.
+    n_draws : int
+        Posterior draws behind the sd image.
+    seed : int
+        Seed of the draw selection.
+    **options
+        ``lights`` (sequence of (θ, φ) in degrees) and ``size`` (pixels), passed to
+        :func:`bayesbrdf.evaluation.render.render_spheres`.
+
+    Returns
+    -------
+    Rendering
+        The images, their exposure and the light angles.
+
+    Raises
+    ------
+    BadInput
+        Without a run for a source whose generating model is unknown.
+
+    See Also
+    --------
+    bayesbrdf.plots.plot_render : The labelled figure.
+
+    Examples
+    --------
+    >>> import bayesbrdf as bb
+    >>> r = bb.render_spheres("synthetic:metal-no-diffraction", size=32)
+    >>> r.size
+    32
+    """
+    from bayesbrdf.core.errors import BadInput
+    from bayesbrdf.evaluation.render import render_spheres as _render
+
+    table = _table(source)
+    if run is not None:
+        from bayesbrdf.prediction import posterior_draws, posterior_mean, run_spec
+
+        tree = getattr(run, "tree", run)
+        spec = run_spec(tree)
+        names = spec.parameter_names
+        theta = posterior_mean(tree, names)
+        draws = posterior_draws(tree, names, n=n_draws, seed=seed)
+        return _render(table, spec, theta, draws=draws, **options)
+    truth = table.provenance.get("truth")
+    if not isinstance(truth, dict):
+        raise BadInput(f"{table.name}: no known model for this source; pass the run of a fit")
+    from bayesbrdf.io.synthetic import spec_from_truth
+
+    spec = spec_from_truth(truth, where=table.name)
+    theta = np.array([truth["parameters"][n] for n in spec.parameter_names])
+    return _render(table, spec, theta, model_label="generating parameters", **options)
