@@ -33,6 +33,7 @@ lint: venv
 	$(BIN)/ruff format --check bayesbrdf tests scripts docs
 	$(BIN)/lint-imports
 	$(BIN)/mypy
+	$(BIN)/nbstripout --verify notebooks/*.ipynb
 
 docs: venv
 	$(BIN)/sphinx-build -W --keep-going -q -b html docs docs/_build/html
