@@ -14,6 +14,7 @@ from collections.abc import Callable
 from importlib import resources
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.physics.model import METALS
@@ -30,7 +31,7 @@ __all__ = [
 ]
 
 
-def fresnel_schlick(cos_d, f0) -> np.ndarray:
+def fresnel_schlick(cos_d: ArrayLike, f0: ArrayLike) -> np.ndarray:
     """Schlick's approximation ``F0 + (1 − F0)(1 − cos θd)⁵``.
 
     Parameters
@@ -44,12 +45,12 @@ def fresnel_schlick(cos_d, f0) -> np.ndarray:
     -------
     numpy.ndarray
     """
-    c = np.clip(np.asarray(cos_d, dtype=float), 0.0, 1.0)
+    c: np.ndarray = np.clip(np.asarray(cos_d, dtype=float), 0.0, 1.0)
     f0 = np.asarray(f0, dtype=float)
     return f0 + (1.0 - f0) * (1.0 - c) ** 5
 
 
-def fresnel_dielectric(cos_d, eta) -> np.ndarray:
+def fresnel_dielectric(cos_d: ArrayLike, eta: ArrayLike) -> np.ndarray:
     """Exact unpolarised Fresnel reflectance of a dielectric with relative index η >= 1.
 
     ``g = sqrt(η² + c² − 1)``,
@@ -83,7 +84,7 @@ def fresnel_dielectric(cos_d, eta) -> np.ndarray:
     return np.clip(np.where(tir & (eta < 1.0), 1.0, f), 0.0, 1.0)
 
 
-def fresnel_conductor(cos_d, n, k) -> np.ndarray:
+def fresnel_conductor(cos_d: ArrayLike, n: ArrayLike, k: ArrayLike) -> np.ndarray:
     """Exact unpolarised Fresnel reflectance ``(Rs + Rp) / 2`` of a conductor n + ik.
 
     With ``N = n + ik``, ``s² = 1 − c²`` and ``w = sqrt(N² − s²)`` (principal complex root):
@@ -114,7 +115,7 @@ def fresnel_conductor(cos_d, n, k) -> np.ndarray:
     return np.clip(np.where(ok, 0.5 * (rs + rp), 0.0), 0.0, 1.0)
 
 
-def fresnel_none(cos_d) -> np.ndarray:
+def fresnel_none(cos_d: ArrayLike) -> np.ndarray:
     """No Fresnel factor: ones of the shape of ``cos_d``."""
     return np.ones_like(np.asarray(cos_d, dtype=float))
 
@@ -162,7 +163,7 @@ def metal_table(metal: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return out
 
 
-def metal_ior(metal: str, wavelengths_um) -> tuple[np.ndarray, np.ndarray]:
+def metal_ior(metal: str, wavelengths_um: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Complex index n, k of a metal, linearly interpolated in the shipped tables.
 
     Parameters

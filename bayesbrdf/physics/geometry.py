@@ -5,6 +5,7 @@ and ``d`` is ``i`` in the frame where ``h`` is the pole.
 """
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bayesbrdf.core.table import N_PHI_D, N_THETA_D, N_THETA_H
 
@@ -42,7 +43,9 @@ def _spherical(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
 
 
-def half_diff_to_io(theta_h, theta_d, phi_d, phi_h=0.0) -> tuple[np.ndarray, np.ndarray]:
+def half_diff_to_io(
+    theta_h: ArrayLike, theta_d: ArrayLike, phi_d: ArrayLike, phi_h: ArrayLike = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Incoming and outgoing unit vectors from half/difference angles.
 
     Parameters
@@ -67,7 +70,9 @@ def half_diff_to_io(theta_h, theta_d, phi_d, phi_h=0.0) -> tuple[np.ndarray, np.
     return wi, wo
 
 
-def io_to_half_diff(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def io_to_half_diff(
+    wi: ArrayLike, wo: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Half/difference angles of direction pairs.
 
     Parameters
@@ -91,14 +96,16 @@ def io_to_half_diff(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return theta_h, phi_h, theta_d, phi_d
 
 
-def cos_theta_io(theta_h, theta_d, phi_d) -> tuple[np.ndarray, np.ndarray]:
+def cos_theta_io(
+    theta_h: ArrayLike, theta_d: ArrayLike, phi_d: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed forms of cos θi and cos θo (DESIGN §1.2)."""
     a = np.cos(theta_h) * np.cos(theta_d)
     b = np.sin(theta_h) * np.sin(theta_d) * np.cos(phi_d)
     return a - b, a + b
 
 
-def both_above_horizon(theta_h, theta_d, phi_d) -> np.ndarray:
+def both_above_horizon(theta_h: ArrayLike, theta_d: ArrayLike, phi_d: ArrayLike) -> np.ndarray:
     """True where both directions are strictly above the horizon."""
     cos_i, cos_o = cos_theta_io(theta_h, theta_d, phi_d)
     return (cos_i > 0.0) & (cos_o > 0.0)
@@ -128,27 +135,27 @@ def bin_angles(convention: str = "centre") -> tuple[np.ndarray, np.ndarray, np.n
     return theta_h, theta_d, phi_d
 
 
-def theta_h_index(theta_h) -> np.ndarray:
+def theta_h_index(theta_h: ArrayLike) -> np.ndarray:
     """MERL's θh index: ``floor(90 sqrt(θh / (π/2)))``, 0 for θh <= 0, clamped to [0, 89]."""
     t = np.asarray(theta_h, dtype=float)
-    x = np.sqrt(np.maximum(t, 0.0) / HALF_PI) * N_THETA_H
+    x: np.ndarray = np.sqrt(np.maximum(t, 0.0) / HALF_PI) * N_THETA_H
     return np.clip(np.floor(x), 0, N_THETA_H - 1).astype(np.intp)
 
 
-def theta_d_index(theta_d) -> np.ndarray:
+def theta_d_index(theta_d: ArrayLike) -> np.ndarray:
     """MERL's θd index: ``floor(θd / (π/2) · 90)``, clamped to [0, 89]."""
     t = np.asarray(theta_d, dtype=float)
     return np.clip(np.floor(t / HALF_PI * N_THETA_D), 0, N_THETA_D - 1).astype(np.intp)
 
 
-def phi_d_index(phi_d) -> np.ndarray:
+def phi_d_index(phi_d: ArrayLike) -> np.ndarray:
     """MERL's φd index: ``floor(φd / π · 180)`` after ``φd += π`` where φd < 0, clamped."""
     p = np.asarray(phi_d, dtype=float)
     p = np.where(p < 0.0, p + np.pi, p)
     return np.clip(np.floor(p / np.pi * N_PHI_D), 0, N_PHI_D - 1).astype(np.intp)
 
 
-def merl_indices(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def merl_indices(wi: ArrayLike, wo: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """MERL table indices ``(i_theta_h, i_theta_d, i_phi_d)`` of direction pairs."""
     theta_h, _, theta_d, phi_d = io_to_half_diff(wi, wo)
     return theta_h_index(theta_h), theta_d_index(theta_d), phi_d_index(phi_d)

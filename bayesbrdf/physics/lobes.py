@@ -28,8 +28,10 @@ Values are 0 wherever either direction is at or below the horizon.
 """
 
 from collections.abc import Mapping
+from typing import cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.physics.fresnel import (
@@ -55,7 +57,7 @@ __all__ = [
 _RGB = ("R", "G", "B")
 
 
-def f_coordinate(theta_h, theta_d) -> np.ndarray:
+def f_coordinate(theta_h: ArrayLike, theta_d: ArrayLike) -> np.ndarray:
     """``x = 2 sin θh cos θd`` = ||(i + o)_xy||; the spatial frequency is f = x/λ."""
     return 2.0 * np.sin(np.asarray(theta_h, dtype=float)) * np.cos(np.asarray(theta_d, dtype=float))
 
@@ -97,7 +99,9 @@ def _has_fresnel(spec: ModelSpec) -> bool:
     return spec.fresnel != "none" and (spec.specular is not None or spec.metal is not None)
 
 
-def _fresnel(spec: ModelSpec, p: Mapping[str, float], cos_d, lam: np.ndarray) -> np.ndarray:
+def _fresnel(
+    spec: ModelSpec, p: Mapping[str, float], cos_d: ArrayLike, lam: np.ndarray
+) -> np.ndarray:
     """The model's Fresnel factor per channel, shape ``cos_d.shape + (3,)``.
 
     ``lam`` (3,) are the wavelengths of the channels, used only by ``--metal`` tables.
@@ -116,26 +120,44 @@ def _fresnel(spec: ModelSpec, p: Mapping[str, float], cos_d, lam: np.ndarray) ->
     return np.ones(c.shape[:-1] + (3,))
 
 
-def _specular_fresnel(spec, p, cos_d, lam_c) -> np.ndarray:
+def _specular_fresnel(
+    spec: ModelSpec, p: Mapping[str, float], cos_d: ArrayLike, lam_c: np.ndarray
+) -> np.ndarray:
     """Fresnel of the specular lobe; spectral (band-averaged) only for a metal in bands mode."""
     if spec.metal is None or spec.spectral == "effective":
         return _fresnel(spec, p, cos_d, lam_c)
     lam, w = _quadrature(spec, lam_c)
-    return sum(w[:, j] * _fresnel(spec, p, cos_d, lam[:, j]) for j in range(lam.shape[1]))
+    return cast(
+        np.ndarray, sum(w[:, j] * _fresnel(spec, p, cos_d, lam[:, j]) for j in range(lam.shape[1]))
+    )
 
 
-def _specular(spec, p, theta_h, theta_d, cos_i, cos_o, above, lam_c) -> np.ndarray:
+def _specular(
+    spec: ModelSpec,
+    p: Mapping[str, float],
+    theta_h: np.ndarray,
+    theta_d: np.ndarray,
+    cos_i: np.ndarray,
+    cos_o: np.ndarray,
+    above: np.ndarray,
+    lam_c: np.ndarray,
+) -> np.ndarray:
     """``ks F G D / (4 cos θi cos θo)``, shape ``above.shape + (3,)``."""
-    d_fn, _ = NDFS[spec.specular]
+    ndf = cast(str, spec.specular)  # only called for a model with a specular lobe
+    d_fn, _ = NDFS[ndf]
     alpha, ks = float(p["alpha"]), float(p["ks"])
     d = d_fn(np.cos(theta_h), alpha)
-    g = smith_g(cos_i, cos_o, alpha, ndf=spec.specular, masking=spec.masking)
+    g = smith_g(cos_i, cos_o, alpha, ndf=ndf, masking=spec.masking)
     denom = 4.0 * np.where(above, cos_i * cos_o, 1.0)
     geometric = np.where(above, ks * g * d / denom, 0.0)
-    return geometric[..., None] * _specular_fresnel(spec, p, np.cos(theta_d), lam_c)
+    return cast(
+        np.ndarray, geometric[..., None] * _specular_fresnel(spec, p, np.cos(theta_d), lam_c)
+    )
 
 
-def _psd_parameters(spec: ModelSpec, p: Mapping[str, float]):
+def _psd_parameters(
+    spec: ModelSpec, p: Mapping[str, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-channel ``(A, b, c)``, each of shape (3,), of the model's diffraction lobe."""
     if spec.diffraction == "diffraction-free":
         return _per_channel(p, "psd_A"), _per_channel(p, "psd_b"), _per_channel(p, "psd_c")
@@ -146,7 +168,16 @@ def _psd_parameters(spec: ModelSpec, p: Mapping[str, float]):
     return amp, np.full(3, float(p["psd_b"])), np.full(3, float(p["psd_c"]))
 
 
-def _diffraction(spec, p, theta_h, theta_d, cos_i, cos_o, above, lam_c) -> np.ndarray:
+def _diffraction(
+    spec: ModelSpec,
+    p: Mapping[str, float],
+    theta_h: np.ndarray,
+    theta_d: np.ndarray,
+    cos_i: np.ndarray,
+    cos_o: np.ndarray,
+    above: np.ndarray,
+    lam_c: np.ndarray,
+) -> np.ndarray:
     """The diffraction effect's contribution, shape ``above.shape + (3,)``."""
     amp, b, c = _psd_parameters(spec, p)
     x = f_coordinate(theta_h, theta_d)[..., None]
@@ -186,7 +217,11 @@ def _prepare(spec: ModelSpec, params: Mapping[str, float]) -> dict[str, float]:
 
 
 def evaluate_components(
-    spec: ModelSpec, params: Mapping[str, float], theta_h, theta_d, phi_d
+    spec: ModelSpec,
+    params: Mapping[str, float],
+    theta_h: ArrayLike,
+    theta_d: ArrayLike,
+    phi_d: ArrayLike,
 ) -> dict[str, np.ndarray]:
     """Each lobe of the model at half/difference angles.
 
@@ -230,7 +265,13 @@ def evaluate_components(
     return {k: np.broadcast_to(v, shape + (3,)).copy() for k, v in out.items()}
 
 
-def evaluate(spec: ModelSpec, params: Mapping[str, float], theta_h, theta_d, phi_d) -> np.ndarray:
+def evaluate(
+    spec: ModelSpec,
+    params: Mapping[str, float],
+    theta_h: ArrayLike,
+    theta_d: ArrayLike,
+    phi_d: ArrayLike,
+) -> np.ndarray:
     """ρ per channel (1/sr) at half/difference angles: the sum of :func:`evaluate_components`.
 
     Returns
@@ -247,7 +288,9 @@ def evaluate(spec: ModelSpec, params: Mapping[str, float], theta_h, theta_d, phi
     return total
 
 
-def evaluate_directions(spec: ModelSpec, params: Mapping[str, float], wi, wo) -> np.ndarray:
+def evaluate_directions(
+    spec: ModelSpec, params: Mapping[str, float], wi: ArrayLike, wo: ArrayLike
+) -> np.ndarray:
     """ρ per channel for direction pairs (unit vectors pointing away from the surface).
 
     Parameters

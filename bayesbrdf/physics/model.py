@@ -7,6 +7,7 @@ the plans, the truth files and the posteriors all use these names.
 """
 
 from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 from bayesbrdf.core.errors import BadInput
 
@@ -97,7 +98,7 @@ class ModelSpec:
     extra: dict = field(default_factory=dict, compare=False)
 
     @classmethod
-    def parse(cls, model: str, **options) -> "ModelSpec":
+    def parse(cls, model: str, **options: Any) -> "ModelSpec":
         """Build a spec from a ``+``-joined model name and options; validate everything.
 
         Raises

@@ -12,6 +12,7 @@ NaN for finite input with ``alpha > 0``.
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.special import erfc, erfcx
 
 __all__ = [
@@ -30,14 +31,14 @@ __all__ = [
 _COS_FLOOR = 1e-100
 
 
-def _cos_sin(cos_theta) -> tuple[np.ndarray, np.ndarray]:
+def _cos_sin(cos_theta: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``(cos, sin)`` of a polar angle from its cosine, cos clipped to [_COS_FLOOR, 1]."""
     c = np.clip(np.asarray(cos_theta, dtype=float), _COS_FLOOR, 1.0)
     s = np.sqrt((1.0 - c) * (1.0 + c))
     return c, s
 
 
-def ggx_d(cos_h, alpha) -> np.ndarray:
+def ggx_d(cos_h: ArrayLike, alpha: ArrayLike) -> np.ndarray:
     """GGX (Trowbridge-Reitz) normal distribution.
 
     ``D = α² / (π ((α² − 1) cos²θh + 1)²)``, computed as ``α² / (π (sin²θh + α² cos²θh)²)``
@@ -64,7 +65,7 @@ def ggx_d(cos_h, alpha) -> np.ndarray:
     return np.where(cos_h > 0.0, d, 0.0)
 
 
-def ggx_lambda(cos_theta, alpha) -> np.ndarray:
+def ggx_lambda(cos_theta: ArrayLike, alpha: ArrayLike) -> np.ndarray:
     """Smith Λ of GGX: ``(−1 + sqrt(1 + a²)) / 2`` with ``a = α tan θ``.
 
     For ``a < 1`` the algebraically equal ``a² / (2 (1 + sqrt(1 + a²)))`` avoids cancellation.
@@ -91,7 +92,7 @@ def ggx_lambda(cos_theta, alpha) -> np.ndarray:
     return np.where(cos_theta > 0.0, lam, np.inf)
 
 
-def beckmann_d(cos_h, alpha) -> np.ndarray:
+def beckmann_d(cos_h: ArrayLike, alpha: ArrayLike) -> np.ndarray:
     """Beckmann normal distribution ``exp(−tan²θh/α²) / (π α² cos⁴θh)``.
 
     Evaluated as the exponential of its logarithm, so it underflows cleanly to 0 at grazing
@@ -117,7 +118,7 @@ def beckmann_d(cos_h, alpha) -> np.ndarray:
     return np.where(cos_h > 0.0, np.exp(log_d), 0.0)
 
 
-def beckmann_lambda(cos_theta, alpha) -> np.ndarray:
+def beckmann_lambda(cos_theta: ArrayLike, alpha: ArrayLike) -> np.ndarray:
     """Smith Λ of Beckmann: ``(erf(a) − 1)/2 + exp(−a²)/(2 a sqrt(π))``, ``a = 1/(α tan θ)``.
 
     Written as ``exp(−a²) (1/(a sqrt(π)) − erfcx(a)) / 2`` (erfcx(a) = exp(a²) erfc(a)), which
@@ -167,14 +168,14 @@ MASKINGS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
 }
 
 
-def _lookup(registry: dict, name: str, what: str):
+def _lookup[T](registry: dict[str, T], name: str, what: str) -> T:
     try:
         return registry[name]
     except KeyError:
         raise ValueError(f"unknown {what} {name!r}; valid: {', '.join(registry)}") from None
 
 
-def smith_g1(cos_theta, alpha, *, ndf: str = "ggx") -> np.ndarray:
+def smith_g1(cos_theta: ArrayLike, alpha: ArrayLike, *, ndf: str = "ggx") -> np.ndarray:
     """Smith monodirectional masking ``G1 = 1 / (1 + Λ(θ))``.
 
     Parameters
@@ -195,7 +196,14 @@ def smith_g1(cos_theta, alpha, *, ndf: str = "ggx") -> np.ndarray:
     return 1.0 / (1.0 + lam(cos_theta, alpha))
 
 
-def smith_g(cos_i, cos_o, alpha, *, ndf: str = "ggx", masking: str = "height-correlated"):
+def smith_g(
+    cos_i: ArrayLike,
+    cos_o: ArrayLike,
+    alpha: ArrayLike,
+    *,
+    ndf: str = "ggx",
+    masking: str = "height-correlated",
+) -> np.ndarray:
     """Smith masking-shadowing of a pair of directions.
 
     ``"height-correlated"``: ``G = 1 / (1 + Λ(θi) + Λ(θo))`` (the default);

@@ -5,7 +5,10 @@ evaluated through ``log(1 + (b f)²)`` computed without overflow, so ``b f ≫ 1
 power-law tail (or 0 after underflow) and never inf or NaN.
 """
 
+from typing import cast
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bayesbrdf.core.errors import BadInput
 
@@ -21,7 +24,7 @@ __all__ = [
 ]
 
 
-def log1p_square(x) -> np.ndarray:
+def log1p_square(x: ArrayLike) -> np.ndarray:
     """``log(1 + x²)`` without overflow: ``2 log|x| + log1p(1/x²)`` for ``|x| > 1``.
 
     Parameters
@@ -39,7 +42,7 @@ def log1p_square(x) -> np.ndarray:
     return np.where(ax <= 1.0, np.log1p(small * small), 2.0 * np.log(big) + np.log1p(big**-2))
 
 
-def log_psd_2015(f, log_A, b, c) -> np.ndarray:
+def log_psd_2015(f: ArrayLike, log_A: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
     """Logarithm of :func:`psd_2015`: ``log A − (c + 1)/2 · log(1 + b² f²)``.
 
     Parameters
@@ -58,12 +61,14 @@ def log_psd_2015(f, log_A, b, c) -> np.ndarray:
     numpy.ndarray
     """
     c = np.asarray(c, dtype=float)
-    return np.asarray(log_A, dtype=float) - 0.5 * (c + 1.0) * log1p_square(
-        np.asarray(b, dtype=float) * np.asarray(f, dtype=float)
+    return cast(
+        np.ndarray,
+        np.asarray(log_A, dtype=float)
+        - 0.5 * (c + 1.0) * log1p_square(np.asarray(b, dtype=float) * np.asarray(f, dtype=float)),
     )
 
 
-def psd_2015(f, A, b, c) -> np.ndarray:
+def psd_2015(f: ArrayLike, A: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
     """The 2015 paper's lobe ``A (1 + b² f²)^(−(c + 1)/2)`` (K-correlation shape, free peak A).
 
     Parameters
@@ -87,10 +92,10 @@ def psd_2015(f, A, b, c) -> np.ndarray:
         * (np.asarray(c, dtype=float) + 1.0)
         * log1p_square(np.asarray(b, dtype=float) * np.asarray(f, dtype=float))
     )
-    return np.asarray(A, dtype=float) * np.exp(shape)
+    return cast(np.ndarray, np.asarray(A, dtype=float) * np.exp(shape))
 
 
-def k_correlation_amplitude(sigma2, b, c) -> np.ndarray:
+def k_correlation_amplitude(sigma2: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
     """Peak value ``S(0) = σ² b² (c − 1) / (2π)`` of the normalised K-correlation PSD.
 
     Parameters
@@ -111,10 +116,10 @@ def k_correlation_amplitude(sigma2, b, c) -> np.ndarray:
     if np.any(c <= 1.0):
         raise BadInput(f"K-correlation PSD needs psd_c > 1 to be normalisable, got {c.tolist()}")
     b = np.asarray(b, dtype=float)
-    return np.asarray(sigma2, dtype=float) * b * b * (c - 1.0) / (2.0 * np.pi)
+    return cast(np.ndarray, np.asarray(sigma2, dtype=float) * b * b * (c - 1.0) / (2.0 * np.pi))
 
 
-def psd_k_correlation(f, sigma2, b, c) -> np.ndarray:
+def psd_k_correlation(f: ArrayLike, sigma2: ArrayLike, b: ArrayLike, c: ArrayLike) -> np.ndarray:
     """K-correlation ("ABC") PSD normalised so that ∫ S d²f = σ² (2017 paper, eq. 16).
 
     ``S(f) = σ² b² (c − 1)/(2π) · (1 + b² f²)^(−(c + 1)/2)``.
@@ -143,7 +148,7 @@ def psd_k_correlation(f, sigma2, b, c) -> np.ndarray:
     return psd_2015(f, k_correlation_amplitude(sigma2, b, c), b, c)
 
 
-def rms_height(psd_A, psd_b, psd_c) -> np.ndarray:
+def rms_height(psd_A: ArrayLike, psd_b: ArrayLike, psd_c: ArrayLike) -> np.ndarray:
     """The rms height ``σ = sqrt(2π psd_A / (psd_b² (psd_c − 1)))`` in µm (DESIGN §2.5).
 
     The inverse of :func:`k_correlation_amplitude`: the derived quantity of ``rayleigh-rice``
@@ -153,10 +158,12 @@ def rms_height(psd_A, psd_b, psd_c) -> np.ndarray:
     if np.any(c <= 1.0):
         raise BadInput(f"rms height needs psd_c > 1, got {c.tolist()}")
     b = np.asarray(psd_b, dtype=float)
-    return np.sqrt(2.0 * np.pi * np.asarray(psd_A, dtype=float) / (b * b * (c - 1.0)))
+    return cast(
+        np.ndarray, np.sqrt(2.0 * np.pi * np.asarray(psd_A, dtype=float) / (b * b * (c - 1.0)))
+    )
 
 
-def psd_low2012(x, A, B, C) -> np.ndarray:
+def psd_low2012(x: ArrayLike, A: ArrayLike, B: ArrayLike, C: ArrayLike) -> np.ndarray:
     """Löw et al. (2012) ABC lobe ``A (1 + B x²)^(−C)``.
 
     λ is folded into B and C is the whole exponent, so its parameters are not those of
@@ -179,7 +186,7 @@ def psd_low2012(x, A, B, C) -> np.ndarray:
     """
     root_b = np.sqrt(np.asarray(B, dtype=float))
     shape = -np.asarray(C, dtype=float) * log1p_square(root_b * np.asarray(x, dtype=float))
-    return np.asarray(A, dtype=float) * np.exp(shape)
+    return cast(np.ndarray, np.asarray(A, dtype=float) * np.exp(shape))
 
 
 #: name -> the lobe shape with a free peak value: ``S(f, A, b, c)``.

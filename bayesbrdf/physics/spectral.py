@@ -15,6 +15,7 @@ import functools
 from importlib import resources
 
 import numpy as np
+import numpy.typing as npt
 
 from bayesbrdf.physics.model import BAND_COUNTS, DEFAULT_WAVELENGTHS
 
@@ -52,7 +53,7 @@ def _check_n(n: int) -> None:
 
 
 @functools.cache
-def _load(n: int) -> tuple[np.ndarray, np.ndarray]:
+def _load(n: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     _check_n(n)
     path = resources.files("bayesbrdf.physics") / "data" / f"bands_{n}.csv"
     with path.open() as fh:
@@ -64,7 +65,7 @@ def _load(n: int) -> tuple[np.ndarray, np.ndarray]:
     return wl, w
 
 
-def band_weights(n: int) -> tuple[np.ndarray, np.ndarray]:
+def band_weights(n: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Wavelengths and non-negative channel weights of ``bands:n``.
 
     Parameters
@@ -82,13 +83,13 @@ def band_weights(n: int) -> tuple[np.ndarray, np.ndarray]:
     return _load(n)
 
 
-def normalised_band_weights(n: int) -> np.ndarray:
+def normalised_band_weights(n: int) -> npt.NDArray[np.float64]:
     """The (3, n) weights divided by their row sums, so channel c = weights[c] @ ρ(λ)."""
     _, w = _load(n)
     return w / w.sum(axis=1, keepdims=True)
 
 
-def band_centroids(n: int) -> np.ndarray:
+def band_centroids(n: int) -> npt.NDArray[np.float64]:
     """Centroid wavelength Σ λ w_c / Σ w_c of each channel of ``bands:n``, µm, shape (3,).
 
     Where one wavelength per channel is needed in bands mode (λ ratios, the common λ_G of
