@@ -22,15 +22,8 @@ SYNTHETIC_PREFIX = "synthetic:"
 
 
 def _synthetic(preset: str, noise: float | None, seed: int | None, convention: str) -> BRDFTable:
-    try:
-        from bayesbrdf.io.synthetic import synthetic_table
-    except ModuleNotFoundError as e:
-        if e.name != "bayesbrdf.io.synthetic":
-            raise
-        raise BadInput(
-            f"synthetic:{preset}: no synthetic presets exist yet; use a MERL .binary path "
-            "or nbrdf:NAME"
-        ) from e
+    from bayesbrdf.io.synthetic import synthetic_table
+
     return synthetic_table(preset, noise=noise, seed=seed, convention=convention)
 
 
@@ -50,7 +43,8 @@ def open_source(
     spec : str
         ``nbrdf:NAME``, ``synthetic:PRESET`` or a path to a MERL ``.binary`` file.
     nbrdf_weights : str or os.PathLike, optional
-        Weights file for ``nbrdf:`` sources (default ``$BAYESBRDF_DATA/nbrdf/merl_nbrdf.npz``).
+        Weights file for ``nbrdf:`` sources (default ``nbrdf/merl_nbrdf.npz`` under the data
+        home, :func:`bayesbrdf.core.data.get_data_home`).
     synthetic_noise, synthetic_seed : optional
         Override a synthetic preset's noise level and seed.
     allow_nonfinite : bool

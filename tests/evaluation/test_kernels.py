@@ -79,9 +79,11 @@ def test_exp_and_log_special_values():
 
 @settings(max_examples=200, deadline=None)
 @given(
-    cos_d=st.floats(0.0, 1.0),
+    # Subnormal cos θd or k make n = 1, k ≈ 0 a 0/0 at grazing, where the two forms may take
+    # either limit (0 for the index-matched interface, 1 for grazing): normal floats only.
+    cos_d=st.floats(0.0, 1.0, allow_subnormal=False),
     n=st.floats(0.05, 5.0),
-    k=st.one_of(st.floats(0.0, 10.0), st.floats(10.0, 1e3)),
+    k=st.one_of(st.floats(0.0, 10.0, allow_subnormal=False), st.floats(10.0, 1e3)),
 )
 def test_conductor_fresnel_matches_the_complex_formula(cos_d, n, k):
     a = np.array([cos_d])

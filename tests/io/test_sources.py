@@ -7,7 +7,6 @@ import types
 import numpy as np
 import pytest
 
-import bayesbrdf
 from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.core.table import BRDFTable
@@ -50,12 +49,6 @@ def test_empty_specs():
             open_source(spec)
 
 
-def test_synthetic_missing_module(monkeypatch):
-    monkeypatch.setitem(sys.modules, "bayesbrdf.io.synthetic", None)  # as if it did not exist
-    with pytest.raises(BadInput, match="no synthetic presets exist yet"):
-        open_source("synthetic:anything")
-
-
 def test_synthetic_calls_synthetic_table(monkeypatch):
     calls = []
 
@@ -72,16 +65,6 @@ def test_synthetic_calls_synthetic_table(monkeypatch):
     t = open_source("synthetic:gold", synthetic_noise=0.1, synthetic_seed=3, convention="lower")
     assert calls == [("gold", 0.1, 3, "lower")]
     assert t.provenance == {"kind": "synthetic", "source": "synthetic:gold"}
-
-
-def test_synthetic_import_error_of_another_module_propagates(monkeypatch, tmp_path):
-    (tmp_path / "synthetic.py").write_text("import no_such_module_xyz_123\n")
-    monkeypatch.delitem(sys.modules, "bayesbrdf.io.synthetic", raising=False)
-    monkeypatch.setattr(bayesbrdf, "__path__", [str(tmp_path), *bayesbrdf.__path__])
-    with pytest.raises(ModuleNotFoundError) as e:
-        open_source("synthetic:x")
-    assert e.value.name == "no_such_module_xyz_123"
-    monkeypatch.delitem(sys.modules, "bayesbrdf.io.synthetic", raising=False)
 
 
 def test_args_helpers(merl_file, tiny_npz):
