@@ -48,9 +48,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         Where to write. It lives in the destination's directory, so the rename is atomic.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
-    tmp = Path(tmp)
+    tmp = Path(tmp_name)
     try:
         yield tmp
         # mkstemp creates 0600 files; give the result the permissions a plain open() would.

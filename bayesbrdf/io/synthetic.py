@@ -13,7 +13,7 @@ Every preset's parameters lie strictly inside the default priors of DESIGN §6.
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -91,7 +91,7 @@ class Preset:
     spectral: str = "effective"
     wavelengths: tuple[float, float, float] = DEFAULT_WAVELENGTHS
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
 
     @property
@@ -106,7 +106,9 @@ class Preset:
             wavelengths=self.wavelengths,
         )
 
-    def truth(self, *, noise=None, seed=None, convention: str = "centre") -> dict:
+    def truth(
+        self, *, noise: float | None = None, seed: int | None = None, convention: str = "centre"
+    ) -> dict:
         """The truth dict of this preset (with optional noise and seed overrides)."""
         spec = self.spec
         return _truth_dict(
@@ -119,7 +121,7 @@ class Preset:
         )
 
 
-def _rgb(name: str, values) -> dict[str, float]:
+def _rgb(name: str, values: Iterable[float]) -> dict[str, float]:
     return {f"{name}_{c}": float(v) for c, v in zip("RGB", values, strict=True)}
 
 
@@ -210,7 +212,15 @@ PRESETS: dict[str, Preset] = {
 }
 
 
-def _truth_dict(spec, parameters, *, noise, seed, convention, preset=None) -> dict:
+def _truth_dict(
+    spec: ModelSpec,
+    parameters: Mapping[str, float],
+    *,
+    noise: float,
+    seed: int,
+    convention: str,
+    preset: str | None = None,
+) -> dict:
     truth: dict = {}
     if preset is not None:
         truth["preset"] = preset
@@ -245,7 +255,7 @@ def preset_truth(name: str) -> dict:
     return _preset(name).truth()
 
 
-def _check_noise_seed(noise, seed, where: str) -> tuple[float, int]:
+def _check_noise_seed(noise: object, seed: object, where: str) -> tuple[float, int]:
     if isinstance(noise, bool) or not isinstance(noise, int | float) or not math.isfinite(noise):
         raise BadInput(f"{where}: noise must be a finite number >= 0, got {noise!r}")
     if noise < 0:
@@ -286,7 +296,14 @@ def spec_from_truth(truth: Mapping, where: str = "truth") -> ModelSpec:
         raise BadInput(f"{where}: bad model option ({e})") from None
 
 
-def _grid_table(spec, params, noise, seed, convention, provenance) -> BRDFTable:
+def _grid_table(
+    spec: ModelSpec,
+    params: Mapping[str, float],
+    noise: float,
+    seed: int,
+    convention: str,
+    provenance: dict,
+) -> BRDFTable:
     if convention not in CONVENTIONS:
         raise BadInput(f"unknown bin convention {convention!r}; use one of {CONVENTIONS}")
     theta_h, theta_d, phi_d = bin_angles(convention)
@@ -358,7 +375,7 @@ def table_from_truth(
 
 
 def synthetic_table(
-    preset: str, *, noise: float | None = None, seed: int | None = None, convention="centre"
+    preset: str, *, noise: float | None = None, seed: int | None = None, convention: str = "centre"
 ) -> BRDFTable:
     """The table of a synthetic preset (the ``synthetic:PRESET`` source).
 
