@@ -3,6 +3,7 @@
 import doctest
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,3 +106,14 @@ def test_model_options_go_to_the_spec_and_fit_options_to_the_sampler(monkeypatch
 def test_the_api_examples_run_as_doctests():
     result = doctest.testmod(api, optionflags=doctest.ELLIPSIS)
     assert result.attempted >= 5 and result.failed == 0
+
+
+def test_a_checkout_named_bayesbrdf_does_not_shadow_the_package(tmp_path):
+    """Python started beside a clone called ``bayesbrdf`` (no ``__init__.py`` at its root)."""
+    root = Path(bb.__file__).resolve().parents[1]
+    (tmp_path / "bayesbrdf").symlink_to(root, target_is_directory=True)
+    code = "import bayesbrdf; print(bayesbrdf.__version__)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == bb.__version__
