@@ -32,7 +32,7 @@ from bayesbrdf.io.sources import open_source
 from bayesbrdf.io.synthetic import PRESETS
 from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
 from bayesbrdf.physics.lobes import evaluate_components
-from bayesbrdf.plots import plot_dettest
+from bayesbrdf.plots import plot_dettest, save_figure
 from bayesbrdf.reduction import reduce_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -217,11 +217,10 @@ def main(argv: list[str] | None = None) -> int:
 
     weights = nbrdf_weights_path()
     rows, fig_results, test_times = run_nbrdf(weights, out)
-    plot_dettest(
-        [fig_results[n] for n in FIG1_MATERIALS],
-        names=[f"nbrdf:{n}" for n in FIG1_MATERIALS],
-        path=out / "dettest_fig1.png",
+    fig = plot_dettest(
+        [fig_results[n] for n in FIG1_MATERIALS], names=[f"nbrdf:{n}" for n in FIG1_MATERIALS]
     )
+    save_figure(fig, out / "dettest_fig1.png", dpi=100)
     value = [row for p in VALUE_PRESETS for s in NOISE_LEVELS for row in value_rows(p, s)]
     write_csv(out / "dettest_value_dominance.csv", value)
     print(summary(rows, value, test_times))

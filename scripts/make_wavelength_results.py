@@ -31,7 +31,7 @@ from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.fitting import FitOptions, with_quick
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.physics.model import ModelSpec
-from bayesbrdf.plots import plot_wavelength
+from bayesbrdf.plots import plot_wavelength, save_figure
 from bayesbrdf.wavelength import QUICK_MAX_STEPS, wavelength_test
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
             file=sys.stderr,
             flush=True,
         )
-    plot_wavelength(figures, path=out / "wavelength_nbrdf_fig2a.png")
+    save_figure(plot_wavelength(figures), out / "wavelength_nbrdf_fig2a.png", dpi=100)
     print(markdown(rows))
     return 0
 

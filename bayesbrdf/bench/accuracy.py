@@ -549,11 +549,11 @@ def bench_accuracy(
             write_csv(out_dir / "accuracy_vs_time.csv", rows, config)
     files = {}
     if out_dir is not None:
-        from bayesbrdf.plots import plot_accuracy_fronts
+        from bayesbrdf.plots import plot_accuracy_fronts, save_figure
 
         files["csv"] = str(out_dir / "accuracy_vs_time.csv")
         files["png"] = str(out_dir / "accuracy_vs_time.png")
-        plot_accuracy_fronts(rows, defaults=defaults, path=files["png"])
+        save_figure(plot_accuracy_fronts(rows, defaults=defaults), files["png"], dpi=100)
     return {
         "rows": rows,
         "fronts": fronts(rows, {k: defaults[k] for k in knobs}),

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from bayesbrdf.io.merl import write_merl
     from bayesbrdf.io.synthetic import PRESETS, synthetic_table
     from bayesbrdf.physics.model import ModelSpec
-    from bayesbrdf.plots import plot_dettest
+    from bayesbrdf.plots import plot_dettest, save_figure
 
     if args.preset not in PRESETS:
         raise BadInput(f"unknown preset {args.preset!r}; valid: {', '.join(PRESETS)}")
@@ -68,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     spec = ModelSpec.from_dict(truth)
     say(f"[2/4] fitting {spec.name} ({'full' if args.full else 'quick'} run) ...")
     result = fit_table(table, spec, options)
-    plot_dettest([result.dettest], names=[f"synthetic:{args.preset}"], path=out / "dettest.png")
+    fig = plot_dettest([result.dettest], names=[f"synthetic:{args.preset}"])
+    save_figure(fig, out / "dettest.png", dpi=100)
     _write_text(
         out / "dettest.json", json.dumps(to_jsonable(result.dettest.to_json()), indent=2) + "\n"
     )
@@ -95,11 +96,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _posterior_figures(result, out: Path) -> list[str]:
     """Trace, corner (with the truth) and posterior predictive check of the run."""
-    from bayesbrdf.plots import plot_corner, plot_ppc, plot_trace
+    from bayesbrdf.plots import plot_pair, plot_ppc, plot_trace, save_figure
     from bayesbrdf.prediction import reduced_predictive
 
     paths = [out / "trace.png", out / "corner.png", out / "ppc.png"]
-    plot_trace(result.run, path=paths[0])
-    plot_corner(result.run, path=paths[1])
-    plot_ppc(reduced_predictive(result.run, result.reduced), path=paths[2])
+    save_figure(plot_trace(result.run), paths[0], dpi=100, close=True)
+    save_figure(plot_pair(result.run), paths[1], dpi=80, close=True)
+    save_figure(plot_ppc(reduced_predictive(result.run, result.reduced)), paths[2], dpi=100)
     return [str(p) for p in paths]

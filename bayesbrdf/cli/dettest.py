@@ -132,9 +132,9 @@ def run(args: argparse.Namespace) -> int:
     if args.map:
         results[0].save_map(args.map)
     if args.plot:
-        from bayesbrdf.plots import plot_dettest
+        from bayesbrdf.plots import plot_dettest, save_figure
 
-        plot_dettest(results, path=args.plot)
+        save_figure(plot_dettest(results), args.plot, dpi=100)
 
     payloads = [r.to_json() for r in results]
     for p in payloads:

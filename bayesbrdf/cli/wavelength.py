@@ -64,9 +64,9 @@ def run(args: argparse.Namespace) -> int:
     result = wavelength_test(table, base, options, name=args.source)
     summary = result.summary
     if args.plot:
-        from bayesbrdf.plots import plot_wavelength
+        from bayesbrdf.plots import plot_wavelength, save_figure
 
-        plot_wavelength(result.figure, path=args.plot)
+        save_figure(plot_wavelength(result.figure), args.plot, dpi=100)
         summary["plot"] = str(args.plot)
     emit(args, summary, format_wavelength(summary))
     return 0

@@ -70,7 +70,7 @@ def parameter_label(name: str) -> str:
     return f"{name} ({unit})" if unit else name
 
 
-def save_figure(figure, path, *, dpi: float | None = None) -> None:
+def save_figure(figure, path, *, dpi: float | None = None, close: bool = False) -> None:
     """Write a figure to ``path`` atomically (a kill leaves the old file or none).
 
     The format follows the file name's suffix (``.png``, ``.pdf``, ``.svg``, ...).
@@ -83,6 +83,9 @@ def save_figure(figure, path, *, dpi: float | None = None) -> None:
         The file to write; its folder must exist.
     dpi : float, optional
         Resolution; default the figure's own.
+    close : bool
+        Afterwards release the figure from pyplot (arviz-plots draws through pyplot; a script
+        that draws many figures should close them). Plain Figures need no closing.
 
     Returns
     -------
@@ -107,6 +110,8 @@ def save_figure(figure, path, *, dpi: float | None = None) -> None:
         FigureCanvasAgg(fig)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=fmt, dpi=dpi if dpi is not None else fig.dpi)
+    if close:
+        _close(fig)
 
 
 def figure_of(obj):
@@ -117,9 +122,8 @@ def figure_of(obj):
     return obj.get_figure(root=True) if hasattr(obj, "get_figure") else obj
 
 
-def close(obj) -> None:
+def _close(fig) -> None:
     """Release a figure drawn through pyplot (arviz-plots does); no-op for plain Figures."""
-    fig = figure_of(obj)
     if getattr(fig, "number", None) is not None:  # only pyplot-managed figures have one
         import matplotlib.pyplot as plt
 
@@ -157,12 +161,14 @@ def row_names(results, names) -> list[str]:
 def quiet_arviz():
     """Silence the deprecation warnings arviz-plots 1.x triggers in newer xarray."""
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*to_array is deprecated", category=FutureWarning)
+        warnings.filterwarnings(
+            "ignore", message=r".*to_array is deprecated", category=FutureWarning
+        )
         warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"arviz_.*")
         yield
 
 
-# ---- the (θh, θd) maps ----------------------------------------------------------------------------
+# ---- the (θh, θd) maps -----------------------------------------------------------------------
 
 
 def cell_edges_deg(theta_h: np.ndarray, theta_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

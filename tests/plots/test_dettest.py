@@ -1,66 +1,127 @@
-"""Smoke tests of the figures: panel count, axis labels, titles, files."""
+"""The derivative test's figures show its arrays: maps, π that fit uses, settings, titles."""
 
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import QuadMesh
+from matplotlib.figure import Figure
+from matplotlib.patches import StepPatch
 
-from bayesbrdf.core.table import BRDFTable
-from bayesbrdf.dettest.derivatives import run_dettest
-from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
-from bayesbrdf.plots.dettest import plot_dettest
-from bayesbrdf.reduction import reduce_table
-
-
-@pytest.fixture(scope="module")
-def results():
-    th, td, pd = bin_angles()
-    th3, td3 = th[:, None, None], td[None, :, None]
-    above = both_above_horizon(th3, td3, pd[None, None, :])
-    x = 2.0 * np.sin(th3) * np.cos(td3)
-    rho = 0.05 + np.exp(-(np.tan(th3) ** 2) / 0.02) + 0.5 * (1.0 + (3.0 * x) ** 2) ** -1.5
-    rho = np.broadcast_to(rho[..., None], (90, 90, 180, 3))
-    mask = np.broadcast_to(above[..., None], rho.shape).copy()
-    mask[..., 2] = False  # an empty channel must still draw (all grey)
-    red = reduce_table(BRDFTable(values=np.where(mask, rho, 0.0), mask=mask))
-    return [run_dettest(red, name="first"), run_dettest(red, name="second")]
+from bayesbrdf.plots import plot_dettest, plot_dettest_prior, plot_prior_curves
+from bayesbrdf.plots.dettest import DETTEST_LAYOUT
 
 
 def panels(fig):
-    return [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
+    return [ax for ax in fig.axes if ax.get_label() != "<colorbar>" and ax.get_visible()]
 
 
-def test_one_row_per_source_with_five_panels(results, tmp_path):
-    path = tmp_path / "sheet.png"
-    fig = plot_dettest(results, path=path)
+def mesh_of(ax):
+    (mesh,) = [c for c in ax.collections if isinstance(c, QuadMesh)]
+    return mesh.get_array()
+
+
+def test_one_block_of_eight_maps_per_source(dettest_pair):
+    fig = plot_dettest(dettest_pair)
+    assert isinstance(fig, Figure)
+    assert len(fig.subfigs) == 2
+    for block, res in zip(fig.subfigs, dettest_pair, strict=True):
+        assert block.get_suptitle().startswith(f"{res.name} — derivative test")
+        assert f"threshold {res.threshold:g}" in block.get_suptitle()
+        axes = panels(block)
+        assert len(axes) == 8
+        for ax in axes:
+            assert ax.get_xlabel() == "θd (degrees)"
+            assert ax.get_ylabel().startswith("θh (degrees")
+            assert ax.get_xlim() == (0.0, 90.0) and ax.get_ylim() == (0.0, 90.0)
+        titles = [ax.get_title() for ax in axes]
+        assert titles[0].startswith("BRDF")
+        assert [t.split(",")[1].split()[0] for t in titles[1:4]] == ["R", "G", "B"]
+        assert titles[4].startswith("discriminability Δ")
+        for t, ch in zip(titles[5:], "RGB", strict=True):
+            assert t.startswith(f"π, {ch}: prior fit uses")
+    assert [k for row in DETTEST_LAYOUT for k in row][5:] == ["pi_R", "pi_G", "pi_B"]
+
+
+def test_map_images_are_the_dettest_arrays(dettest_pair):
+    res = dettest_pair[0]
+    axes = panels(plot_dettest(res).subfigs[0])
+    brdf = mesh_of(axes[0])
+    ok = res.measured[..., 1]
+    np.testing.assert_allclose(brdf[ok], res.log_rho[..., 1][ok] / np.log(10.0))
+    np.testing.assert_array_equal(np.ma.getmaskarray(brdf), ~ok)
+    for c in range(3):
+        valid = res.valid[..., c]
+        n_map, pi_map = mesh_of(axes[1 + c]), mesh_of(axes[5 + c])
+        assert n_map.shape == pi_map.shape == (90, 90)
+        np.testing.assert_array_equal(np.ma.getmaskarray(pi_map), ~valid)
+        np.testing.assert_allclose(n_map[valid], res.N[..., c][valid])
+        np.testing.assert_allclose(pi_map[valid], res.prior[..., c][valid])
+        assert mesh_of(axes[5 + c]).count() == valid.sum()
+    assert not res.valid[..., 2].any()  # the fixture's empty blue channel: all grey
+    assert mesh_of(axes[7]).count() == 0 and "no cell" in axes[3].get_title()
+    np.testing.assert_allclose(mesh_of(axes[4]).compressed(), res.delta[res.valid.any(-1)])
+
+
+def test_no_title_is_clipped(dettest_pair):
+    """The first title used to run off its panel; now every title fits inside its figure."""
+    long = "nbrdf:a-material-with-a-rather-long-name"
+    fig = plot_dettest(dettest_pair[0], names=[long])
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    width, height = fig.bbox.width, fig.bbox.height
+    texts = [ax.title for ax in panels(fig)] + [fig.subfigs[0]._suptitle]
+    for t in texts:
+        box = t.get_window_extent(renderer)
+        assert 0 <= box.x0 and box.x1 <= width and box.y1 <= height, t.get_text()
+    boxes = sorted((ax.title.get_window_extent(renderer) for ax in panels(fig)[:4]),
+                   key=lambda b: b.x0)  # fmt: skip
+    for a, b in zip(boxes, boxes[1:], strict=False):
+        assert a.x1 <= b.x0  # neighbouring titles do not overlap
+
+
+def test_names_and_target_figure(dettest_pair):
+    target = Figure()
+    assert plot_dettest(dettest_pair, names=["a", "b"], fig=target) is target
+    assert [s.get_suptitle().split(" — ")[0] for s in target.subfigs] == ["a", "b"]
+    with pytest.raises(ValueError, match="1 names for 2 results"):
+        plot_dettest(dettest_pair, names=["only one"])
+
+
+def test_prior_panels(dettest_noisy):
+    res = dettest_noisy
+    fig = plot_dettest_prior([res, res], names=["a", "b"])
     axes = panels(fig)
-    assert len(axes) == 2 * 5
-    for ax in axes:
+    assert len(axes) == 2 * 4
+    assert axes[0].get_title().startswith("a: discriminability")
+    assert axes[4].get_title().startswith("b: discriminability")
+    for ax in axes[:3]:
         assert ax.get_xlabel() == "θd (degrees)"
-        assert ax.get_ylabel().startswith("θh (degrees")
-        assert ax.get_xlim() == (0.0, 90.0) and ax.get_ylim() == (0.0, 90.0)
-    titles = [ax.get_title() for ax in axes]
-    assert titles[0].startswith("first") and titles[5].startswith("second")
-    assert [t.split(",")[1].split()[0] for t in titles[1:4]] == ["R", "G", "B"]
-    assert "Δ" in titles[4]
-    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["sheet.png"]
-
-
-def test_single_result_and_names(results):
-    fig = plot_dettest(results[0], names=["custom"])
-    assert len(panels(fig)) == 5
-    assert panels(fig)[0].get_title().startswith("custom")
+    assert "noise of N, G" in axes[1].get_title() and "prior π, G" in axes[2].get_title()
+    hist = axes[3]
+    assert hist.get_xlabel() == "π" and hist.get_ylabel() == "valid cells"
+    counts = [p.get_data().values.sum() for p in hist.patches if isinstance(p, StepPatch)]
+    assert sum(counts) == res.valid[..., 1].sum()
+    valid = res.valid[..., 1]
+    np.testing.assert_allclose(mesh_of(axes[2])[valid], res.prior[..., 1][valid])
+    assert "prior π, R" in panels(plot_dettest_prior(res, channel="R"))[2].get_title()
     with pytest.raises(ValueError):
-        plot_dettest(results, names=["only one"])
+        plot_dettest_prior(res, channel="X")
 
 
-def test_importing_the_test_and_the_plots_stays_light():
-    import subprocess
-    import sys
-
-    code = (
-        "import sys, bayesbrdf.dettest.derivatives, bayesbrdf.plots.dettest, bayesbrdf.cli.dettest; "
-        "heavy = {'matplotlib', 'emcee', 'arviz', 'arviz_base', 'colour', 'numba', 'dask'}; "
-        "print(sorted({m.split('.')[0] for m in sys.modules} & heavy))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
+def test_prior_curves_cross_one_half_at_half_n_s():
+    target = Figure()
+    fig = plot_prior_curves((0.1, 0.3), sigma=(0.02, 0.05), fig=target)
+    assert fig is target
+    axes = panels(fig)
+    assert len(axes) == 2
+    for ax, s in zip(axes, (0.02, 0.05), strict=True):
+        assert ax.get_xlabel() == "N" and ax.get_ylabel() == "π"
+        assert f"σ = {s:g}" in ax.get_title()
+        curves = [ln for ln in ax.get_lines() if ln.get_label().startswith("N_S = ")]
+        assert [ln.get_label() for ln in curves] == ["N_S = 0.1", "N_S = 0.3"]
+        for ln, n_s in zip(curves, (0.1, 0.3), strict=True):
+            x, y = ln.get_xdata(), ln.get_ydata()
+            assert np.interp(0.5 * n_s, x, y) == pytest.approx(0.5, abs=1e-3)
+            assert y[0] > 0.99 and y[-1] < 0.01
+    with pytest.raises(ValueError):
+        plot_prior_curves(())
