@@ -74,6 +74,13 @@ def open_source(source: str | os.PathLike, **options: Any) -> BRDFTable:
     --------
     bayesbrdf.get_data_home : Where ``nbrdf:`` sources are found.
 
+    References
+    ----------
+    .. [1] W. Matusik, H. Pfister, M. Brand and L. McMillan, "A data-driven reflectance
+       model", ACM TOG 22(3), 2003 (the MERL database and its half-angle grid).
+    .. [2] A. Sztrajman, G. Rainer, T. Ritschel and T. Weyrich, "Neural BRDF representation
+       and importance sampling", Computer Graphics Forum 40(6), 2021 (the reconstructions).
+
     Examples
     --------
     >>> import bayesbrdf as bb
@@ -311,6 +318,14 @@ def summarize(run: Run | xarray.DataTree, var_names: list[str] | None = None) ->
     --------
     Run.summary : The whole summary, with convergence and LOO.
 
+    References
+    ----------
+    .. [1] C. C. Margossian, M. D. Hoffman, P. Sountsov, L. Riou-Durand, A. Vehtari and
+       A. Gelman, "Nested R-hat: assessing the convergence of Markov chain Monte Carlo when
+       running many short chains", Bayesian Analysis, 2024.
+    .. [2] A. Vehtari, A. Gelman, D. Simpson, B. Carpenter and P.-C. Bürkner, "Rank-normalization,
+       folding, and localization: an improved R-hat", Bayesian Analysis 16(2), 2021.
+
     Examples
     --------
     >>> import bayesbrdf as bb
@@ -451,6 +466,13 @@ def evaluate(
     See Also
     --------
     bayesbrdf.physics.lobes.evaluate_components : The lobes one by one.
+
+    References
+    ----------
+    .. [1] S. Rusinkiewicz, "A new change of variables for efficient BRDF representation",
+       EGWR 1998 (the half/difference angles).
+    .. [2] B. Walter, S. Marschner, H. Li and K. Torrance, "Microfacet models for refraction
+       through rough surfaces", EGSR 2007 (GGX).
 
     Examples
     --------
