@@ -120,7 +120,7 @@ def fresnel_none(cos_d: ArrayLike) -> np.ndarray:
     return np.ones_like(np.asarray(cos_d, dtype=float))
 
 
-#: name -> F(cos_d, *per-form arguments).
+#: name -> ``F(cos_d, *per_form_arguments)``.
 FRESNEL_FORMS: dict[str, Callable[..., np.ndarray]] = {
     "schlick": fresnel_schlick,
     "dielectric": fresnel_dielectric,
