@@ -3,8 +3,11 @@
 The PNG holds one row of spheres per light and, left to right, the measured sphere (MERL bins
 looked up as MERL's reader does; masked bins black), the model sphere (posterior mean of
 ``--run``, or the generating parameters of a ``synthetic:`` source without a run) and, with a
-run, the posterior sd of the rendered radiance. Each sphere is ``--size`` pixels wide, so the
-image is (lights × size) by (panels × size) pixels. See :mod:`bayesbrdf.evaluation.render`.
+run, the posterior sd of the rendered radiance. Each panel is titled with what it holds, each
+row with its light angles (θ, φ), and the figure's title gives the exposure
+(:func:`bayesbrdf.plots.plot_spheres`). ``--bare`` writes the spheres' pixels alone instead:
+each sphere ``--size`` pixels wide, the image (lights × size) by (panels × size) pixels, no
+labels. See :mod:`bayesbrdf.evaluation.render`.
 """
 
 import argparse
@@ -66,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="posterior draws behind the sd image (default 32)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the draw selection")
+    parser.add_argument(
+        "--bare",
+        action="store_true",
+        help="write the spheres' pixels only (size pixels per sphere, no titles); default a "
+        "labelled figure with the panel titles, light angles and exposure",
+    )
 
 
 def _check_out(path: str) -> Path:
@@ -147,17 +156,29 @@ def run(args: argparse.Namespace) -> int:
         table, spec, theta, draws=draws, lights=lights, size=args.size, model_label=label
     )
 
-    import matplotlib.image
+    if getattr(args, "bare", False):
+        import matplotlib.image
 
-    image = rendering.composite()
-    with atomic_path(out) as tmp:
-        matplotlib.image.imsave(tmp, image, format="png")
+        image = rendering.composite()
+        with atomic_path(out) as tmp:
+            matplotlib.image.imsave(tmp, image, format="png")
+        shape = list(image.shape)
+    else:
+        from bayesbrdf.plots import plot_spheres, save_figure
+
+        fig = plot_spheres(rendering)
+        dpi = max(100, -(-args.size * 10 // 26))  # a panel (~2.6 in of sphere) keeps its pixels
+        save_figure(fig, out, dpi=dpi)
+        width, height = (round(v * dpi) for v in fig.get_size_inches())
+        shape = [height, width, 4]  # RGBA
     summary = {
         "out": str(out),
         "source": args.source,
         "run": args.run,
         "run_source": run_source,
         **rendering.summary(),
+        "shape": shape,
+        "labelled": not getattr(args, "bare", False),
     }
     emit(args, summary, render_text(summary))
     return 0

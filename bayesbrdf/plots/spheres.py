@@ -86,9 +86,8 @@ def plot_spheres(rendering, *, fig=None):
             if j == 0:
                 ax.set_ylabel(f"light θ = {theta:g}°, φ = {phi:g}°\ny (sphere radii)", fontsize=9)
     fig.suptitle(
-        f"{rendering.size}-px spheres under a directional light; exposure "
-        f"{rendering.exposure:.4g} (measured 99th percentile → 1) and sRGB gamma for measured "
-        "and model",
+        f"{rendering.size}-px spheres, one directional light per row\n"
+        f"exposure {rendering.exposure:.4g} (measured 99th pct. → 1), sRGB gamma",
         fontsize=10,
     )
     return fig

@@ -1,6 +1,7 @@
 """Rendered spheres: one image per (light, panel), titled, light angles and exposure shown."""
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 
@@ -39,3 +40,13 @@ def test_without_sd_and_into_a_given_figure(make_rendering):
     target = Figure()
     assert plot_spheres(r, fig=target) is target
     assert len(panels(target)) == 2 * 2
+
+
+def test_no_label_is_clipped(make_rendering):
+    fig = plot_spheres(make_rendering(with_sd=False))  # two columns: the narrowest figure
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    texts = [fig._suptitle] + [ax.title for ax in fig.axes] + [ax.yaxis.label for ax in fig.axes]
+    for t in texts:
+        box = t.get_window_extent(renderer)
+        assert 0 <= box.x0 and box.x1 <= fig.bbox.width and box.y1 <= fig.bbox.height, t
