@@ -2,12 +2,12 @@
 
 import numpy as np
 
-from bayesbrdf.plots._style import CHANNELS, cell_mesh, new_figure
+from bayesbrdf.plots._style import CHANNELS, as_tree, cell_mesh, new_figure
 
 __all__ = ["plot_ppc"]
 
 
-def plot_ppc(pred, *, fig=None):
+def plot_ppc(pred, *, n_draws: int = 32, seed: int = 0, reduced=None, fig=None):
     """Posterior predictive check over (θh, θd): observed y, posterior-mean model, residual.
 
     One row per channel: the observed ``log10(ρ̄ + ε)``, the posterior mean of the model's
@@ -18,8 +18,15 @@ def plot_ppc(pred, *, fig=None):
 
     Parameters
     ----------
-    pred : bayesbrdf.prediction.Predictive
-        From :func:`bayesbrdf.prediction.reduced_predictive`.
+    pred : bayesbrdf.prediction.Predictive, bayesbrdf.Run or xarray.DataTree
+        The maps (:func:`bayesbrdf.prediction.reduced_predictive`), or a run to compute them
+        from (its data are rebuilt from its provenance unless ``reduced`` is given).
+    n_draws : int
+        Posterior draws behind the model map, when ``pred`` is a run.
+    seed : int
+        Seed of the draw selection, when ``pred`` is a run.
+    reduced : bayesbrdf.reduction.Reduced, optional
+        The reduced data the run was fitted to, when ``pred`` is a run (saves rebuilding them).
     fig : matplotlib.figure.Figure or matplotlib.figure.SubFigure, optional
         Draw into this figure; default a new one.
 
@@ -34,9 +41,12 @@ def plot_ppc(pred, *, fig=None):
 
     Examples
     --------
-    >>> from bayesbrdf.prediction import reduced_predictive  # doctest: +SKIP
-    >>> fig = bb.plots.plot_ppc(reduced_predictive(run.tree, n_draws=32))  # doctest: +SKIP
+    >>> fig = bb.plots.plot_ppc(run, n_draws=32)  # doctest: +SKIP
     """
+    if not hasattr(pred, "z"):  # a run: compute its predictive maps
+        from bayesbrdf.prediction import reduced_predictive
+
+        pred = reduced_predictive(as_tree(pred), reduced, n_draws=n_draws, seed=seed)
     fig = new_figure(fig, 15.0, 11.0)
     axes = fig.subplots(3, 3, squeeze=False)
     ln10 = np.log(10.0)

@@ -1,5 +1,7 @@
 """The predictive check's maps are the Predictive's arrays, per channel, on the right axes."""
 
+from types import SimpleNamespace
+
 import numpy as np
 from matplotlib.collections import QuadMesh
 from matplotlib.figure import Figure
@@ -46,3 +48,18 @@ def test_ppc_into_a_given_figure(predictive):
     target = Figure()
     assert plot_ppc(predictive, fig=target) is target
     assert len(panels(target)) == 9
+
+
+def test_a_run_is_turned_into_its_predictive_maps(predictive, make_run, monkeypatch):
+    import bayesbrdf.prediction
+
+    calls = []
+
+    def fake(tree, reduced, *, n_draws, seed):
+        calls.append((tree, reduced, n_draws, seed))
+        return predictive
+
+    monkeypatch.setattr(bayesbrdf.prediction, "reduced_predictive", fake)
+    run = make_run()
+    fig = plot_ppc(SimpleNamespace(tree=run), n_draws=8, seed=3)
+    assert calls == [(run, None, 8, 3)] and len(panels(fig)) == 9
