@@ -26,6 +26,8 @@ extensions = [
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "api/generated/*.rst.txt"]
 myst_enable_extensions = ["colon_fence", "dollarmath", "deflist"]
 myst_heading_anchors = 3
+# Resolve [](#target) links in the std domain only: sphinx-argparse warns on every lookup.
+myst_ref_domains = ["std"]
 nb_execution_mode = "off"
 
 autosummary_generate = True
@@ -55,6 +57,3 @@ class PlainBars(SphinxTransform):
 def setup(app: Sphinx) -> None:
     """Register the transform above."""
     app.add_transform(PlainBars)
-
-
-myst_ref_domains = ["std"]  # links resolve in the std domain only (sphinx-argparse warns on others)
