@@ -12,9 +12,15 @@ half-ensemble held fixed, and y is accepted with probability
 
     min(1, exp([log p(y) - log p(x)] - [s(y) - s(x)])).
 
-The inner chain is reversible with respect to ``exp(s)``, so this is an exact Metropolis-
-Hastings step for p whatever s is; a good s makes y a nearly independent draw that is
-accepted almost always, for one evaluation of p per walker and step, as before. Of the steps,
+Each inner step is a DE or a stretch move (drawn with the weights of :data:`MOVES`, one type
+for the whole half-ensemble), reversible with respect to ``exp(s)``. A composition of
+reversible kernels is reversible only if it reads the same backwards, so the inner chain
+draws the types of its first ``INNER_STEPS / 2`` steps and runs them, then runs them again in
+reverse order: the sequence is a palindrome, the inner chain is reversible with respect to
+``exp(s)`` for every sequence drawn, and the transition is an exact Metropolis-Hastings step
+for p whatever s is, for each sequence and not only on average over them. A good s makes y a
+nearly independent draw that is accepted almost always, for one evaluation of p per walker and
+step, as before. Of the steps,
 :data:`TRANSITION_WEIGHT` are such transitions; the rest are plain DE + stretch steps, which
 keep the chain irreducible where s is ``-inf`` (outside the box it was fitted in) and carry
 the pilot phase, before a surrogate exists.
@@ -37,7 +43,7 @@ MOVES = (("DEMove", 0.8), ("StretchMove", 0.2))
 MOVE_SETS = ("de-stretch", "surrogate")
 #: Share of the steps that are surrogate transitions, once the surrogate is fitted.
 TRANSITION_WEIGHT = 0.8
-#: DE + stretch steps on the surrogate per transition.
+#: DE + stretch steps on the surrogate per transition (even: a palindrome of move types).
 INNER_STEPS = 40
 #: Plain steps before the surrogate is fitted to their last three quarters.
 DEFAULT_PILOT = 100
@@ -118,11 +124,17 @@ def _transition_class():
                 state = self.update(state, new, accepted, mine)
             return state, accepted
 
-        def _inner_chain(self, x, s_x, rest, random):
-            """INNER_STEPS DE + stretch steps on the surrogate, ``rest`` held fixed."""
+        def _inner_chain(self, x, s_x, rest, random, first_half=None):
+            """INNER_STEPS DE + stretch steps on the surrogate, ``rest`` held fixed.
+
+            The move types of the first half (``first_half``, or drawn) are run, then run
+            again in reverse order (module docstring).
+            """
+            if first_half is None:
+                first_half = [self._plain_move(random) for _ in range(INNER_STEPS // 2)]
             x, s_x = x.copy(), s_x.copy()
-            for _ in range(INNER_STEPS):
-                y, log_factor = self._plain_move(random).get_proposal(x, rest, random)
+            for move in [*first_half, *reversed(first_half)]:
+                y, log_factor = move.get_proposal(x, rest, random)
                 s_y = self.surrogate(y)
                 with np.errstate(invalid="ignore"):  # -inf - -inf: both outside, rejected
                     take = log_factor + s_y - s_x > np.log(random.rand(len(x)))
