@@ -28,7 +28,7 @@ passes other keyword arguments to the arviz-plots function; save with ``pc.savef
 
 import numpy as np
 
-from bayesbrdf.plots._style import as_tree, parameter_label, quiet_arviz
+from bayesbrdf.plots._style import as_tree, figure_of, parameter_label, quiet_arviz
 
 __all__ = [
     "by_ensemble",
@@ -179,10 +179,30 @@ def _pooled(tree, names):
     return xr.DataTree.from_dict({"/": xr.Dataset(attrs=dict(tree.attrs)), "posterior": ds})
 
 
-def _common(kwargs: dict) -> dict:
+def _common(kwargs: dict, target, figsize: tuple[float, float]) -> dict:
+    """arviz-plots options: matplotlib, labels with units, a figure sized for its panels."""
     kwargs.setdefault("backend", "matplotlib")
     kwargs.setdefault("labeller", _labeller())
+    if target is None:
+        kwargs.setdefault("figure_kwargs", {"figsize": figsize, "layout": "constrained"})
     return kwargs
+
+
+def _wrapped(n: int) -> tuple[float, float]:
+    """Figure size of ``n`` panels wrapped four to a row (arviz-plots' default wrap)."""
+    cols = min(max(n, 1), 4)
+    return (3.4 * cols, 2.6 * -(-n // 4) + 0.4)
+
+
+def _tidy(pc):
+    """At most four plain ticks per x axis (arviz's defaults crowd narrow panels)."""
+    from matplotlib.ticker import MaxNLocator, ScalarFormatter
+
+    for ax in figure_of(pc).axes:
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        if isinstance(ax.xaxis.get_major_formatter(), ScalarFormatter):
+            ax.xaxis.get_major_formatter().set_useOffset(False)
+    return pc
 
 
 def plot_trace(run, *, var_names=None, grouped: bool = True, plot_collection=None, **kwargs):
@@ -225,14 +245,17 @@ def plot_trace(run, *, var_names=None, grouped: bool = True, plot_collection=Non
         kwargs.setdefault("aes", {"color": ["chain"], "linestyle": ["chain"]})
     with quiet_arviz():
         pc = arviz_plots.plot_trace_dist(
-            data, var_names=names, plot_collection=plot_collection, **_common(kwargs)
+            data,
+            var_names=names,
+            plot_collection=plot_collection,
+            **_common(kwargs, plot_collection, (12.0, 1.8 * len(names) + 0.8)),
         )
         if grouped:
             pc.add_legend("chain", title="ensemble")
     if grouped and "xlabel_trace" in pc.viz.children:
         for text in pc.viz.children["xlabel_trace"].data_vars.values():
             text.item().set_text("draw (kept step × walkers + walker)")
-    return pc
+    return _tidy(pc)
 
 
 def plot_rank(run, *, var_names=None, grouped: bool = True, plot_collection=None, **kwargs):
@@ -274,7 +297,10 @@ def plot_rank(run, *, var_names=None, grouped: bool = True, plot_collection=None
     data = by_ensemble(tree, names) if grouped else tree
     with quiet_arviz():
         return arviz_plots.plot_rank(
-            data, var_names=names, plot_collection=plot_collection, **_common(kwargs)
+            data,
+            var_names=names,
+            plot_collection=plot_collection,
+            **_common(kwargs, plot_collection, _wrapped(len(names))),
         )
 
 
@@ -334,8 +360,12 @@ def plot_forest(
         data = data.copy()
         data["posterior"] = scaled
     with quiet_arviz():
+        n_lines = len(names) * (data["posterior"].sizes["chain"] if grouped else 1)
         pc = arviz_plots.plot_forest(
-            data, var_names=names, plot_collection=plot_collection, **_common(kwargs)
+            data,
+            var_names=names,
+            plot_collection=plot_collection,
+            **_common(kwargs, plot_collection, (9.0, min(max(0.22 * n_lines + 1.2, 3.0), 30.0))),
         )
     if standardize:
         ax = pc.viz["plot"].sel(column="forest").item()
@@ -378,7 +408,11 @@ def plot_ess(run, *, var_names=None, kind: str = "local", plot_collection=None, 
     names = scalar_names(tree, var_names)
     with quiet_arviz():
         return arviz_plots.plot_ess(
-            tree, var_names=names, kind=kind, plot_collection=plot_collection, **_common(kwargs)
+            tree,
+            var_names=names,
+            kind=kind,
+            plot_collection=plot_collection,
+            **_common(kwargs, plot_collection, _wrapped(len(names))),
         )
 
 
@@ -422,7 +456,7 @@ def plot_rhat(run, *, var_names=None, plot_collection=None, **kwargs):
             by_ensemble(tree, names),
             var_names=names,
             plot_collection=plot_collection,
-            **_common(kwargs),
+            **_common(kwargs, plot_collection, (6.0, 3.6)),
         )
 
 
@@ -474,10 +508,10 @@ def plot_marginals(run, *, var_names=None, truths=None, plot_collection=None, **
             _pooled(tree, names),
             var_names=names,
             plot_collection=plot_collection,
-            **_common(kwargs),
+            **_common(kwargs, plot_collection, _wrapped(len(names))),
         )
         _add_truths(pc, names, _run_truths(tree, truths))
-    return pc
+    return _tidy(pc)
 
 
 def plot_pair(run, *, var_names=None, truths=None, plot_matrix=None, **kwargs):
@@ -517,13 +551,15 @@ def plot_pair(run, *, var_names=None, truths=None, plot_matrix=None, **kwargs):
         var_names = [n for n in scalar_names(tree) if n != "sigma0"]
     names = scalar_names(tree, var_names)
     kwargs.setdefault("marginal", True)
-    if plot_matrix is None:
-        side = 2.2 * len(names) + 0.8
-        kwargs.setdefault("figure_kwargs", {"figsize": (side, side)})
+    side = 2.2 * len(names) + 0.8
     with quiet_arviz():
         pm = arviz_plots.plot_pair(
-            _pooled(tree, names), var_names=names, plot_matrix=plot_matrix, **_common(kwargs)
+            _pooled(tree, names),
+            var_names=names,
+            plot_matrix=plot_matrix,
+            **_common(kwargs, plot_matrix, (side, side)),
         )
+    _tidy(pm)
     truth = _run_truths(tree, truths)
     axes = pm.viz["plot"]
     for i, n in enumerate(names):  # the truth: a vertical line on the diagonal, a cross below
