@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bayesbrdf.core.data import ENV_VAR, get_data_home
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.core.table import CHANNELS, N_PHI_D, N_THETA_D, N_THETA_H, BRDFTable
 from bayesbrdf.io.merl import check_convention, horizon_mask
@@ -33,7 +34,7 @@ __all__ = [
     "read_nbrdf",
 ]
 
-#: The weights file under ``$BAYESBRDF_DATA``.
+#: The weights file under the data home (:func:`bayesbrdf.core.data.get_data_home`).
 DEFAULT_WEIGHTS = Path("nbrdf") / "merl_nbrdf.npz"
 #: Arrays of one material, keyed ``"<material>/<key>"``, with their shapes.
 LAYER_KEYS = {"W1": (6, 21), "b1": (21,), "W2": (21, 21), "b2": (21,), "W3": (21, 3), "b3": (3,)}
@@ -47,42 +48,43 @@ def nbrdf_weights_path(explicit: str | os.PathLike | None = None) -> Path:
     Parameters
     ----------
     explicit : str or os.PathLike, optional
-        A path given by the user (``--nbrdf-weights``); wins over the environment.
+        A path given by the user (``nbrdf_weights=``; ``--nbrdf-weights`` on the command
+        line); wins over the data home.
 
     Returns
     -------
     pathlib.Path
-        ``explicit``, else ``$BAYESBRDF_DATA/nbrdf/merl_nbrdf.npz``.
+        ``explicit``, else :data:`DEFAULT_WEIGHTS` under the data home
+        (:func:`bayesbrdf.core.data.get_data_home`: ``$BAYESBRDF_DATA``, else a
+        ``shared/data`` folder beside the checkout).
 
     Raises
     ------
     BadInput
-        If the file is absent or neither source of a path is set; the message says how to set
-        ``BAYESBRDF_DATA`` or ``--nbrdf-weights``.
+        If the file is absent or no data home is set or found; the message says how to set
+        ``BAYESBRDF_DATA`` or pass the file (``nbrdf_weights=PATH``).
     """
     if explicit is not None and str(explicit) != "":
         path = Path(explicit)
         if not path.is_file():
             what = "is a directory" if path.is_dir() else "does not exist"
             raise BadInput(
-                f"{path}: neural-BRDF weights file {what}; pass --nbrdf-weights PATH to a "
+                f"{path}: neural-BRDF weights file {what}; pass nbrdf_weights=PATH to a "
                 "merl_nbrdf.npz file"
             )
         return path
-    data = os.environ.get("BAYESBRDF_DATA")
-    if not data:
-        raise BadInput(
-            f"nbrdf: sources need the weights file {DEFAULT_WEIGHTS}: set "
-            "BAYESBRDF_DATA=/path/to/shared/data (the folder holding nbrdf/merl_nbrdf.npz) "
-            "or pass --nbrdf-weights PATH"
-        )
-    path = Path(data) / DEFAULT_WEIGHTS
+    fix = (
+        f"set {ENV_VAR}=/path/to/shared/data (the folder holding {DEFAULT_WEIGHTS}) "
+        "or pass nbrdf_weights=PATH"
+    )
+    try:
+        home = get_data_home()
+    except BadInput as e:
+        raise BadInput(f"nbrdf: sources need the weights file {DEFAULT_WEIGHTS}: {fix}") from e
+    path = home / DEFAULT_WEIGHTS
     if not path.is_file():
-        raise BadInput(
-            f"{path}: neural-BRDF weights file does not exist (BAYESBRDF_DATA={data}); set "
-            "BAYESBRDF_DATA to the folder holding nbrdf/merl_nbrdf.npz or pass "
-            "--nbrdf-weights PATH"
-        )
+        where = f"{ENV_VAR}={os.environ[ENV_VAR]}" if os.environ.get(ENV_VAR) else "data folder"
+        raise BadInput(f"{path}: neural-BRDF weights file does not exist ({where}); {fix}")
     return path
 
 
@@ -190,7 +192,8 @@ def read_nbrdf(
     name : str
         MERL material name (``brass``, ``alum-bronze``, ...).
     weights : str or os.PathLike, optional
-        Weights file; default ``$BAYESBRDF_DATA/nbrdf/merl_nbrdf.npz``.
+        Weights file; default :data:`DEFAULT_WEIGHTS` under the data home
+        (:func:`bayesbrdf.core.data.get_data_home`).
     convention : {"centre", "lower"}
         Bin angles to evaluate at (default: the centres).
 

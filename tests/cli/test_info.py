@@ -150,8 +150,11 @@ def test_missing_path_and_directory(tmp_path, capsys, monkeypatch):
 
 
 def test_weights_absent(tmp_path, capsys, monkeypatch):
+    from bayesbrdf.core import data
+
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("BAYESBRDF_DATA", raising=False)
+    monkeypatch.setattr(data, "default_data_home", lambda: None)  # no shared/data beside us
     line = assert_bad_input(["info", "nbrdf:brass"], capsys, "merl_nbrdf.npz", "BAYESBRDF_DATA")
     assert "--nbrdf-weights" in line
     nope = tmp_path / "nope.npz"
