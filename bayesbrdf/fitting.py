@@ -4,8 +4,10 @@
 run into the summary the ``fit`` and ``summarize`` commands print (DESIGN §8).
 """
 
+import contextlib
+import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -20,14 +22,33 @@ from bayesbrdf.dettest.derivatives import (
     n_diffraction_cells,
     run_dettest,
 )
-from bayesbrdf.evaluation.plan import RawScene, ReducedScene, compile_plan
+from bayesbrdf.evaluation.plan import PHI_MODES, RawScene, ReducedScene, compile_plan
 from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
 from bayesbrdf.inference.priors import PriorSet, default_priors, load_priors
 from bayesbrdf.physics.model import ModelSpec
-from bayesbrdf.posterior.log_posterior import DominanceTerm, FitData, LogPosterior
+from bayesbrdf.posterior.log_posterior import LIKELIHOODS, DominanceTerm, FitData, LogPosterior
 from bayesbrdf.reduction import Reduced, reduce_table, subsample_raw
 
-__all__ = ["QUICK", "FitOptions", "FitOutput", "fit_table", "micro_geometry", "run_summary"]
+__all__ = [
+    "QUICK",
+    "SCENES",
+    "FitOptions",
+    "FitOutput",
+    "Progress",
+    "check_options",
+    "default_walkers",
+    "fit_table",
+    "micro_geometry",
+    "quick_description",
+    "run_summary",
+    "stage",
+]
+
+#: A stage reporter: called with one line of text (no trailing newline) as each stage of a fit
+#: starts and ends, e.g. ``print`` or ``logging.getLogger("bayesbrdf").info``.
+Progress = Callable[[str], None]
+#: What the likelihood can see (:attr:`FitOptions.scene`).
+SCENES = ("reduced", "raw")
 
 
 @dataclass(frozen=True)
@@ -122,6 +143,180 @@ QUICK = {
 }
 
 
+def default_walkers(n_parameters: int, walkers: int | None = None) -> int:
+    """Walkers per ensemble for ``n_parameters`` sampled parameters (``FitOptions.walkers``).
+
+    None: ``max(32, 2P + 2)``; 0 (the ``QUICK`` setting): ``2P + 2``; otherwise ``walkers``.
+    """
+    if walkers is None:
+        return max(32, 2 * n_parameters + 2)
+    if walkers == 0:
+        return 2 * n_parameters + 2
+    return int(walkers)
+
+
+_QUICK_LABELS = {
+    "n_candidates": "MAP candidates",
+    "n_map_starts": "MAP starts",
+    "n_map_starts_free": "MAP starts for per-channel lobes",
+}
+
+
+def quick_description() -> str:
+    """What :data:`QUICK` sets, in words (for ``--quick``'s help).
+
+    Examples
+    --------
+    >>> quick_description()  # doctest: +ELLIPSIS
+    'walkers 2P+2, ensembles 2, max steps 200, ...'
+    """
+    parts = []
+    for key, value in QUICK.items():
+        if key == "walkers" and value == 0:
+            parts.append("walkers 2P+2")
+        else:
+            parts.append(f"{_QUICK_LABELS.get(key, key.replace('_', ' '))} {value}")
+    return ", ".join(parts)
+
+
+@contextlib.contextmanager
+def stage(progress: Progress | None, what: str, detail: str = "") -> Iterator[None]:
+    """Report a stage of work to ``progress``: a line as it starts and one when it ends.
+
+    Parameters
+    ----------
+    progress : callable or None
+        Called with ``"WHAT DETAIL …"`` at the start and ``"WHAT done in S s"`` at the end
+        (not called when the stage raises); None reports nothing.
+    what : str
+        The stage, e.g. ``"MAP"``.
+    detail : str, optional
+        Said only at the start, e.g. ``"from 4 starts"``.
+
+    Examples
+    --------
+    >>> with stage(print, "loading", "synthetic:metal-diffraction"):
+    ...     pass  # doctest: +ELLIPSIS
+    loading synthetic:metal-diffraction …
+    loading done in 0.0 s
+    """
+    if progress is None:
+        yield
+        return
+    progress(f"{what} {detail} …" if detail else f"{what} …")
+    t0 = time.perf_counter()
+    yield
+    progress(f"{what} done in {time.perf_counter() - t0:.1f} s")
+
+
+def _bad(option: str, value, reason: str) -> BadInput:
+    return BadInput(f"{option}={value!r}: {reason}")
+
+
+def check_options(options: FitOptions, spec: ModelSpec | None = None) -> None:
+    """Check every fit setting that can be checked before any data are read.
+
+    :func:`fit_table` calls this first; call it yourself (the command line does) to refuse
+    bad settings before loading a source. Messages name the option as a keyword
+    (``max_steps=100``), never a command-line flag.
+
+    Parameters
+    ----------
+    options : FitOptions
+        The settings.
+    spec : ModelSpec, optional
+        The model: with it, also the walker count against its parameters and the priors file
+        against their names (``auto`` counts as including diffraction).
+
+    Raises
+    ------
+    BadInput
+        One line: the option and its value, what is wrong, how to fix it.
+
+    Examples
+    --------
+    >>> check_options(FitOptions(ensembles=1))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    bayesbrdf.core.errors.BadInput: ensembles=1: nested R-hat needs at least 2 ensembles; ...
+    """
+    o = options
+    for name in ("ensembles", "max_steps", "chunk", "phi_samples", "n_candidates"):
+        value = getattr(o, name)
+        low = 2 if name == "ensembles" else 1
+        if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
+            why = "nested R-hat needs at least 2 ensembles" if low == 2 else "must be >= 1"
+            raise _bad(name, value, f"{why}; give {name}={low} or more")
+    for name in ("n_map_starts", "n_map_starts_free"):
+        value = getattr(o, name)
+        if not 1 <= value <= o.n_candidates:
+            raise _bad(name, value, f"must be from 1 to n_candidates={o.n_candidates}")
+    if not isinstance(o.seed, int | np.integer) or o.seed < 0:
+        raise _bad("seed", o.seed, "must be a non-negative integer")
+    if o.walkers is not None and o.walkers < 0:
+        raise _bad("walkers", o.walkers, "must be >= 1 (or 0 for 2P+2, omitted for the default)")
+    if o.likelihood not in LIKELIHOODS:
+        raise _bad("likelihood", o.likelihood, f"valid: {', '.join(LIKELIHOODS)}")
+    if not (math.isfinite(o.nu) and o.nu > 0):
+        raise _bad("nu", o.nu, "Student-t degrees of freedom must be a finite number > 0")
+    if not (math.isfinite(o.det_prior_weight) and o.det_prior_weight >= 0):
+        raise _bad("det_prior_weight", o.det_prior_weight, "must be a finite number >= 0 (0: off)")
+    if o.phi_mode not in PHI_MODES:
+        raise _bad("phi_mode", o.phi_mode, f"valid: {', '.join(PHI_MODES)}")
+    if o.scene not in SCENES:
+        raise _bad("scene", o.scene, f"valid: {', '.join(SCENES)}")
+    if not 0.0 < o.raw_fraction <= 1.0:
+        raise _bad("raw_fraction", o.raw_fraction, "must be in (0, 1]")
+    if not o.min_ess > 0 or not o.max_nested_rhat > 1.0:
+        raise BadInput(
+            f"min_ess={o.min_ess!r}, max_nested_rhat={o.max_nested_rhat!r}: the convergence "
+            "rule needs min_ess > 0 and max_nested_rhat > 1"
+        )
+    if o.moves not in MOVE_SETS:
+        raise _bad("moves", o.moves, f"valid: {', '.join(MOVE_SETS)}")
+    if o.moves == "surrogate" and o.max_steps <= DEFAULT_PILOT:
+        raise BadInput(
+            f"moves='surrogate' needs more steps than its pilot of {DEFAULT_PILOT}; this fit "
+            f"has max_steps={o.max_steps}: raise max_steps or use moves='de-stretch'"
+        )
+    if o.resume and not o.backend:
+        raise BadInput("resume=True needs backend=CHAINS.h5 (the chains of the run to continue)")
+    if o.backend:
+        backend = Path(o.backend)
+        if o.resume and not backend.is_file():
+            raise BadInput(
+                f"backend={str(backend)!r} does not exist, so there is nothing to resume; "
+                "run without resume=True to start it"
+            )
+        if not o.resume and not backend.parent.is_dir():
+            raise BadInput(
+                f"backend={str(backend)!r}: directory {backend.parent} does not exist; "
+                "create it first"
+            )
+        if backend.is_dir():
+            raise BadInput(
+                f"backend={str(backend)!r} is a directory; give a file such as chains.h5"
+            )
+    if o.priors is not None and not Path(o.priors).is_file():
+        what = "is a directory" if Path(o.priors).is_dir() else "does not exist"
+        raise BadInput(f"priors={str(o.priors)!r}: {what}; give the path of a TOML file")
+    if spec is None:
+        return
+    full = spec.resolve_auto(True)
+    names = (*full.parameter_names, "sigma0")
+    n_min = 2 * len(names)
+    if o.walkers not in (None, 0) and o.walkers < n_min:
+        raise _bad(
+            "walkers",
+            o.walkers,
+            f"emcee's moves need at least 2P = {n_min} walkers per ensemble for the P = "
+            f"{len(names)} parameters of {full.name}; give walkers={n_min} or more "
+            f"(default {default_walkers(len(names))})",
+        )
+    if o.priors is not None:
+        _priors(names, full, o.priors)
+
+
 @dataclass
 class FitOutput:
     """What :func:`fit_table` returns."""
@@ -156,31 +351,42 @@ def fit_table(
     options: FitOptions = FitOptions(),
     *,
     starts: Sequence[Mapping[str, float]] = (),
+    progress: Progress | None = None,
 ) -> FitOutput:
     """Fit ``spec`` to a BRDF table; return the posterior run and what it was built from.
 
-    ``starts`` are extra MAP candidates in natural units (every sampled name, ``sigma0``
-    included), screened with the prior draws; e.g. the MAP of a nested model mapped into
-    this one's parameters. Values on or beyond a prior's bounds are moved just inside.
+    Parameters
+    ----------
+    table : BRDFTable
+        The data.
+    spec : ModelSpec
+        The model.
+    options : FitOptions, optional
+        Sampling settings; checked first with :func:`check_options`.
+    starts : sequence of mapping, optional
+        Extra MAP candidates in natural units (every sampled name, ``sigma0`` included),
+        screened with the prior draws; e.g. the MAP of a nested model mapped into this one's
+        parameters. Values on or beyond a prior's bounds are moved just inside.
+    progress : callable, optional
+        Told each stage as it starts and ends (derivative test, MAP, sampling, run): see
+        :func:`stage`. ``options.progress`` adds the sampler's bar.
+
+    Returns
+    -------
+    FitOutput
 
     Raises
     ------
     BadInput
-        An empty channel, a model the data cannot constrain, a bad priors file.
+        A bad setting, an empty channel, a model the data cannot constrain, a bad priors file.
     """
     t0 = time.perf_counter()
     name = table.name
-    if options.moves not in MOVE_SETS:
-        raise BadInput(f"unknown move set {options.moves!r}; valid: {', '.join(MOVE_SETS)}")
-    if options.moves == "surrogate" and options.max_steps <= DEFAULT_PILOT:
-        raise BadInput(
-            f"--moves surrogate needs more steps than its pilot of {DEFAULT_PILOT}; this fit "
-            f"has max_steps = {options.max_steps} (from --max-steps or --quick): raise it or "
-            "use the default moves"
-        )
-    reduced = reduce_table(table)
-    _check_channels(reduced, name)
-    det = run_dettest(reduced)
+    check_options(options, spec)
+    with stage(progress, "derivative test", f"on {name}"):
+        reduced = reduce_table(table)
+        _check_channels(reduced, name)
+        det = run_dettest(reduced)
     spec = spec.resolve_auto(auto_includes_diffraction(det))
     if options.scene == "raw":
         scene, data, (ih, id_) = _raw_scene(table, reduced, options)
@@ -188,8 +394,8 @@ def fit_table(
         scene = ReducedScene(reduced, phi_mode=options.phi_mode, K=options.phi_samples)
         data = FitData.from_scene(reduced, scene)
         ih, id_ = scene.cells[:, 0], scene.cells[:, 1]
-    else:
-        raise BadInput(f"unknown scene {options.scene!r}; use 'reduced' or 'raw'")
+    else:  # check_options refused it already
+        raise BadInput(f"scene={options.scene!r}: valid: {', '.join(SCENES)}")
     plan = compile_plan(spec, scene, eps=reduced.eps)
     names = (*plan.parameter_names, "sigma0")
     priors = _priors(names, spec, options.priors)
@@ -217,7 +423,6 @@ def fit_table(
         mixture_prior=det.prior[ih, id_] if options.likelihood == "mixture" else None,
     )
 
-    from bayesbrdf.inference.results import build_run
     from bayesbrdf.inference.sampling import run_ensembles
     from bayesbrdf.inference.start import ensemble_starts, find_map
 
@@ -229,42 +434,98 @@ def fit_table(
     candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
     if starts:
         candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
+    free = spec.diffraction == "diffraction-free"
+    n_starts = options.n_map_starts_free if free else options.n_map_starts
     t_map = time.perf_counter()
     # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal channel
     # by channel: an optimum can lack one channel's lobe. On wavelength-inconsistent at noise
     # 0.1, seeds 0-6, 4 starts reach the mode for 3 seeds, 4 starts with block restarts (one
     # channel at a time) for 5, 16 starts for 4, 16 with block restarts for all 7.
-    free = spec.diffraction == "diffraction-free"
-    best = find_map(
-        post_map,
-        candidates,
-        bounds=bounds,
-        n_starts=options.n_map_starts_free if free else options.n_map_starts,
-        blocks=_channel_blocks(names) if free else (),
-    )
+    with stage(
+        progress, "MAP", f"of {spec.name}: {n_starts} starts from {len(candidates)} candidates"
+    ):
+        best = find_map(
+            post_map,
+            candidates,
+            bounds=bounds,
+            n_starts=n_starts,
+            blocks=_channel_blocks(names) if free else (),
+        )
     map_s = time.perf_counter() - t_map
-    walkers = options.walkers
-    if walkers is None or walkers == 0:
-        walkers = 2 * len(names) + 2 if walkers == 0 else max(32, 2 * len(names) + 2)
+    walkers = default_walkers(len(names), options.walkers)
     starts = ensemble_starts(
         post_map, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds, rng=rng
     )
-    result = run_ensembles(
-        post,
-        starts,
-        seed=options.seed,
-        max_steps=options.max_steps,
-        chunk=options.chunk,
-        min_ess=options.min_ess,
-        max_nested_rhat=options.max_nested_rhat,
-        backend=options.backend,
-        resume=options.resume,
-        progress=options.progress,
-        names=names,
-        moves=options.moves,
-        pilot=DEFAULT_PILOT,
-        noise=_noise_hint(priors, data),
+    sampling = stage(
+        progress,
+        "sampling",
+        f"{options.ensembles} ensembles x {walkers} walkers, up to {options.max_steps} steps "
+        f"({options.moves} moves)",
     )
+    with sampling:
+        result = run_ensembles(
+            post,
+            starts,
+            seed=options.seed,
+            max_steps=options.max_steps,
+            chunk=options.chunk,
+            min_ess=options.min_ess,
+            max_nested_rhat=options.max_nested_rhat,
+            backend=options.backend,
+            resume=options.resume,
+            progress=options.progress,
+            names=names,
+            moves=options.moves,
+            pilot=DEFAULT_PILOT,
+            noise=_noise_hint(priors, data),
+        )
+    with stage(progress, "building the run", "(pointwise log likelihood for LOO)"):
+        run = _assemble(
+            table,
+            spec,
+            options,
+            reduced,
+            det,
+            scene,
+            data,
+            post,
+            priors,
+            names,
+            best,
+            result,
+            rng=rng,
+            map_s=map_s,
+            t0=t0,
+            cells=(ih, id_),
+        )
+    wall = time.perf_counter() - t0
+    return FitOutput(run=run, spec=spec, dettest=det, reduced=reduced, map_s=map_s, wall_s=wall)
+
+
+def _assemble(
+    table,
+    spec,
+    options,
+    reduced,
+    det,
+    scene,
+    data,
+    post,
+    priors,
+    names,
+    best,
+    result,
+    *,
+    rng,
+    map_s,
+    t0,
+    cells,
+):
+    """The run's DataTree: draws, data, pointwise log likelihood, provenance."""
+    from bayesbrdf.inference.results import build_run
+
+    name = table.name
+    ih, id_ = cells
     obs = data.mask
     map_x = priors.from_unconstrained(best.z[None])[0]
     flat_draws = priors.from_unconstrained(result.chains.reshape(-1, len(names)))
@@ -286,7 +547,7 @@ def fit_table(
         "dominance": dom,
         "eps": reduced.eps,
     }
-    run = build_run(
+    return build_run(
         result,
         names=names,
         to_natural=priors.from_unconstrained,
@@ -310,7 +571,6 @@ def fit_table(
         derived=_derived(spec),
         attrs=attrs,
     )
-    return FitOutput(run=run, spec=spec, dettest=det, reduced=reduced, map_s=map_s, wall_s=wall)
 
 
 def _raw_scene(table: BRDFTable, reduced: Reduced, options: FitOptions):
@@ -456,7 +716,8 @@ def micro_geometry(params: dict, model: dict) -> dict:
         ``available`` False unless the model has both a specular and a diffraction lobe;
         otherwise ``alpha`` (shape), ``correlation_length`` b in µm and ``psd_exponent`` c
         (spatial scale), ``rms_slope`` for Beckmann (α/√2 per axis) and ``sigma_rms`` in µm
-        for Rayleigh-Rice, each with ``mean``, ``hdi_low``, ``hdi_high``, ``unit``.
+        for Rayleigh-Rice, each with ``mean``, ``hdi_low``, ``hdi_high``, ``unit`` (``""``
+        for dimensionless quantities).
     """
     effects = model["model"].split("+")
     ndf = next((e for e in effects if e in ("ggx", "beckmann")), None)
@@ -468,18 +729,33 @@ def micro_geometry(params: dict, model: dict) -> dict:
         p = params[name]
         return {k: scale * p[k] for k in ("mean", "hdi_low", "hdi_high")} | {"unit": unit}
 
-    out = {"available": True, "ndf": ndf, "alpha": stat("alpha", "1")}
+    out = {"available": True, "ndf": ndf, "alpha": stat("alpha", "")}
     if ndf == "beckmann":
-        out["rms_slope"] = stat("alpha", "1 (per axis)", 1.0 / np.sqrt(2.0))
+        out["rms_slope"] = stat("alpha", "(per axis)", 1.0 / np.sqrt(2.0))
     out["correlation_length"] = stat(b, "um")
-    out["psd_exponent"] = stat(b.replace("psd_b", "psd_c"), "1")
+    out["psd_exponent"] = stat(b.replace("psd_b", "psd_c"), "")
     if "sigma_rms" in params:
         out["sigma_rms"] = stat("sigma_rms", "um")
     return out
 
 
 def run_summary(run) -> dict:
-    """The DESIGN §8 summary of a run: parameters, convergence, LOO, micro-geometry."""
+    """The DESIGN §8 summary of a run: parameters, convergence, LOO, micro-geometry.
+
+    Parameters
+    ----------
+    run : xarray.DataTree
+        A run from :func:`fit_table` or :func:`bayesbrdf.inference.results.read_run`.
+
+    Returns
+    -------
+    dict
+        ``parameters`` (:func:`bayesbrdf.inference.results.summarize`), ``converged``,
+        ``n_steps``, ``burn``, ``thin``, ``n_walkers``, ``n_ensembles``, ``tau_max``,
+        ``wall_s``, ``map_s``, ``loo`` (:func:`bayesbrdf.inference.results.loo_summary`),
+        ``micro_geometry``, ``dominance``, ``truth``, ``seed``, and the run's ``max_steps``
+        and ``backend`` (what a next step after a run that did not converge needs).
+    """
     from bayesbrdf.inference.results import loo_summary, run_info, summarize
 
     info = run_info(run)
@@ -505,6 +781,8 @@ def run_summary(run) -> dict:
         "dominance": info.get("dominance"),
         "truth": (info.get("truth") or {}).get("parameters"),
         "seed": info.get("seed"),
+        "max_steps": (info.get("options") or {}).get("max_steps"),
+        "backend": (info.get("options") or {}).get("backend"),
     }
 
 
