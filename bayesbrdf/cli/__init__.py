@@ -1,9 +1,12 @@
 """The ``bayesbrdf`` command line (DESIGN §8).
 
 Conventions shared by every command: ``--json`` prints one JSON document on stdout instead of
-text; errors go to stderr as one line ``bayesbrdf: error: ...``; exit 2 for bad input, usage or
-a service that cannot be reached before any work starts, 1 for a failure during work; no
-traceback unless ``--debug``.
+text; errors go to stderr as one line ``bayesbrdf: error: ...`` (library messages name options
+as keywords, ``max_steps=100``; they are shown as flags, ``--max-steps 100``); exit 2 for bad
+input, usage or a service that cannot be reached before any work starts, 1 for a failure during
+work; no traceback unless ``--debug``. Every option is checked before any data are read.
+Commands that take a while say each stage on stderr (``bayesbrdf: loading ... ``, then the
+elapsed seconds) unless ``--quiet``; progress bars are drawn only on a terminal.
 
 Each command lives in its own module ``bayesbrdf.cli.<name>`` with ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``. Those modules import heavy libraries only
@@ -48,10 +51,16 @@ def _common() -> argparse.ArgumentParser:
     g.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     g.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     g.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no stage lines or progress bars on stderr (errors and warnings still)",
+    )
+    g.add_argument(
         "--nbrdf-weights",
         metavar="PATH",
-        help="neural-BRDF weights (.npz) for nbrdf: sources "
-        "(default: $BAYESBRDF_DATA/nbrdf/merl_nbrdf.npz)",
+        help="neural-BRDF weights (.npz) for nbrdf: sources (default: nbrdf/merl_nbrdf.npz in "
+        "the data folder: $BAYESBRDF_DATA, else shared/data beside the checkout)",
     )
     g.add_argument(
         "--synthetic-noise", type=float, metavar="S", help="override a synthetic preset's noise"
@@ -105,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     except BadInput as e:
         if debug:
             raise
-        print(f"bayesbrdf: error: {_one_line(e)}", file=sys.stderr)
+        from bayesbrdf.cli.output import cli_message
+
+        print(f"bayesbrdf: error: {cli_message(_one_line(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("bayesbrdf: error: interrupted", file=sys.stderr)

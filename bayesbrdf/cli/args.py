@@ -13,10 +13,13 @@ if TYPE_CHECKING:
 __all__ = [
     "SOURCE_HELP",
     "add_model_arguments",
+    "effects_help",
     "add_source_argument",
     "model_from_args",
     "open_source_from_args",
     "parse_wavelengths",
+    "spec_default",
+    "wavelengths_help",
 ]
 
 SOURCE_HELP = "a MERL .binary file, nbrdf:NAME (neural reconstruction) or synthetic:PRESET"
@@ -70,6 +73,41 @@ def parse_wavelengths(text: str) -> list[float]:
     return values
 
 
+def spec_default(name: str):
+    """The default of a :class:`~bayesbrdf.physics.model.ModelSpec` field (for ``--help``)."""
+    from dataclasses import fields
+
+    from bayesbrdf.physics.model import ModelSpec
+
+    return next(f.default for f in fields(ModelSpec) if f.name == name)
+
+
+def effects_help() -> str:
+    """The valid effects of ``--model``, from the model parser's registry."""
+    from bayesbrdf.physics.model import DIFFRACTION_EFFECTS, EFFECTS, SPECULAR_EFFECTS
+
+    other = [e for e in EFFECTS if e not in (*SPECULAR_EFFECTS, *DIFFRACTION_EFFECTS, "auto")]
+    return (
+        f"effects joined by +, e.g. lambert+ggx+diffraction; effects: {', '.join(other)}; "
+        f"specular (at most one): {', '.join(SPECULAR_EFFECTS)}; diffraction (at most one): "
+        f"{', '.join(DIFFRACTION_EFFECTS)}, or auto (diffraction where the derivative test "
+        "finds it)"
+    )
+
+
+def wavelengths_help() -> str:
+    """``--wavelengths``'s help: the presets and the default."""
+    from bayesbrdf.physics.spectral import EFFECTIVE_WAVELENGTHS
+
+    default = tuple(spec_default("wavelengths"))
+    name = next((k for k, v in EFFECTIVE_WAVELENGTHS.items() if tuple(v) == default), None)
+    shown = ",".join(f"{w:g}" for w in default)
+    return (
+        "effective wavelengths of R, G, B in µm ('R,G,B') or a preset: "
+        f"{', '.join(EFFECTIVE_WAVELENGTHS)} (default {name + ' = ' if name else ''}{shown})"
+    )
+
+
 def add_model_arguments(
     parser: argparse.ArgumentParser, *, default_model: str | None, repeatable: bool = False
 ) -> None:
@@ -77,9 +115,9 @@ def add_model_arguments(
 
     With ``repeatable``, ``--model`` may be given several times and ``args.model`` is a list,
     or None when absent (argparse would append to a default list; the command applies
-    ``default_model`` itself).
+    ``default_model`` itself). Defaults are :class:`~bayesbrdf.physics.model.ModelSpec`'s.
     """
-    from bayesbrdf.physics.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
+    from bayesbrdf.physics.model import BAND_COUNTS, CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
 
     g = parser.add_argument_group("model")
     g.add_argument(
@@ -88,21 +126,44 @@ def add_model_arguments(
         default=None if repeatable else default_model,
         action="append" if repeatable else "store",
         metavar="M",
-        help="effects joined by +, e.g. lambert+ggx+diffraction"
+        help=effects_help()
         + (" (repeat for several models)" if repeatable else "")
         + (f" (default {default_model})" if default_model else ""),
     )
-    g.add_argument("--fresnel", choices=FRESNELS, default="schlick", help="default schlick")
-    g.add_argument("--masking", choices=MASKINGS, default="height-correlated")
-    g.add_argument("--metal", choices=METALS, help="fix n, k of a conductor from the tables")
-    g.add_argument("--free-ks", action="store_true", help="sample ks with a conductor Fresnel")
-    g.add_argument("--channel-amplitudes", choices=CHANNEL_AMPLITUDES, default="shared")
-    g.add_argument("--spectral", default="effective", metavar="MODE", help="effective | bands:N")
     g.add_argument(
-        "--wavelengths",
-        metavar="L",
-        help="effective wavelengths in µm, 'R,G,B' or a preset name (default stiles-burch)",
+        "--fresnel",
+        choices=FRESNELS,
+        default=spec_default("fresnel"),
+        help="Fresnel form of the specular lobe (default %(default)s)",
     )
+    g.add_argument(
+        "--masking",
+        choices=MASKINGS,
+        default=spec_default("masking"),
+        help="Smith masking-shadowing form (default %(default)s)",
+    )
+    g.add_argument(
+        "--metal",
+        choices=METALS,
+        help="fix n, k of a conductor from the tables (--fresnel conductor)",
+    )
+    g.add_argument(
+        "--free-ks", action="store_true", help="sample ks with a conductor Fresnel (fixed to 1)"
+    )
+    g.add_argument(
+        "--channel-amplitudes",
+        choices=CHANNEL_AMPLITUDES,
+        default=spec_default("channel_amplitudes"),
+        help="one PSD amplitude for R, G, B (shared) or one each (free) (default %(default)s)",
+    )
+    g.add_argument(
+        "--spectral",
+        default=spec_default("spectral"),
+        metavar="MODE",
+        help="effective (one wavelength per channel) or bands:N, N in "
+        f"{', '.join(map(str, BAND_COUNTS))} (default %(default)s)",
+    )
+    g.add_argument("--wavelengths", metavar="L", help=wavelengths_help())
     g.add_argument(
         "--free-wavelengths",
         action="store_true",

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from bayesbrdf.cli.args import add_model_arguments, model_from_args
 from bayesbrdf.cli.fit import add_fit_options, fit_options_from_args
-from bayesbrdf.cli.output import emit
+from bayesbrdf.cli.output import emit, show_bar
 from bayesbrdf.core.errors import BadInput
 
 __all__ = ["DEFAULT_MODEL", "HELP", "add_arguments", "run"]
@@ -70,18 +70,6 @@ def _specs(args: argparse.Namespace) -> list:
         ns = argparse.Namespace(**{**vars(args), "model": m})
         specs.append(model_from_args(ns))
     return list(dict.fromkeys(specs))
-
-
-def _check_priors(path: str, specs: list) -> None:
-    from bayesbrdf.inference.priors import load_priors
-
-    for spec in specs:
-        resolved = spec.resolve_auto(True)
-        load_priors(
-            path,
-            (*resolved.parameter_names, "sigma0"),
-            rayleigh_rice=resolved.diffraction == "rayleigh-rice",
-        )
 
 
 def _wavelength_setup(args: argparse.Namespace, specs: list, options):
@@ -159,11 +147,12 @@ def run(args: argparse.Namespace) -> int:
     """Check everything, create DIR, run the batch, report; return the exit code."""
     from bayesbrdf.batch.executors import make_executor
     from bayesbrdf.batch.tasks import expand_sources, make_tasks, run_batch
+    from bayesbrdf.fitting import check_options
 
     specs = _specs(args)
     options = fit_options_from_args(args)
-    if args.priors:
-        _check_priors(args.priors, specs)
+    for spec in specs:  # settings, walkers and priors against each model's parameters
+        check_options(options, spec)
     wl_base = wl_options = None
     if args.wavelength:
         wl_base, wl_options = _wavelength_setup(args, specs, options)
@@ -194,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
         "wavelength": bool(args.wavelength),
         "wavelength_base": wl_base.name if wl_base is not None else None,
     }
-    progress = not args.json and sys.stderr.isatty()
+    progress = show_bar(args) and not args.json
     with _sigterm_interrupts():
         executor = make_executor(args.jobs, args.scheduler, len(tasks))
         with executor:

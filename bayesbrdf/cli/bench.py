@@ -47,7 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="(first) seed (default 0)")
     g = parser.add_argument_group("likelihood")
-    g.add_argument("--repeats", type=int, metavar="N", help="timed calls per figure")
+    g.add_argument(
+        "--repeats", type=int, metavar="N", help="timed calls per figure (default 30; quick 5)"
+    )
     g.add_argument(
         "--threads", type=int, metavar="N", help="threads of the compiled kernels (default: CPUs)"
     )

@@ -20,12 +20,24 @@ HELP = "run the whole pipeline on a synthetic material and write everything into
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``demo [--out DIR] [--preset NAME] [--full] [--seed N]``."""
-    parser.add_argument("--out", default="demo-out", metavar="DIR", help="default ./demo-out")
-    parser.add_argument("--preset", default="metal-diffraction", help="a synthetic preset")
+    from bayesbrdf.fitting import quick_description
+
     parser.add_argument(
-        "--full", action="store_true", help="sample to convergence instead of a quick run"
+        "--out", default="demo-out", metavar="DIR", help="output folder (default ./%(default)s)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampler")
+    parser.add_argument(
+        "--preset",
+        default="metal-diffraction",
+        help="a synthetic preset, as for synthetic:PRESET (default %(default)s)",
+    )
+    parser.add_argument(
+        "--full",
+        action="store_true",
+        help=f"sample to convergence instead of a quick run ({quick_description()})",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the sampler (default %(default)s)"
+    )
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -62,12 +74,14 @@ def run(args: argparse.Namespace) -> int:
     _write_text(out / "material.truth.json", json.dumps(to_jsonable(truth), indent=2) + "\n")
     say(f"[1/4] synthetic:{args.preset} written to {out / 'material.binary'} (+ truth)")
 
-    options = FitOptions(seed=args.seed, progress=not args.json)
+    from bayesbrdf.cli.output import show_bar, stage_printer
+
+    options = FitOptions(seed=args.seed, progress=show_bar(args))
     if not args.full:
         options = with_quick(options)
     spec = ModelSpec.from_dict(truth)
     say(f"[2/4] fitting {spec.name} ({'full' if args.full else 'quick'} run) ...")
-    result = fit_table(table, spec, options)
+    result = fit_table(table, spec, options, progress=stage_printer(args))
     fig = plot_dettest([result.dettest], names=[f"synthetic:{args.preset}"])
     save_figure(fig, out / "dettest.png", dpi=100)
     _write_text(

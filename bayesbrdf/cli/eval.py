@@ -36,26 +36,52 @@ DIRECTION_COLUMNS = ("theta_i", "phi_i", "theta_o", "phi_o")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--model``, ``--params``, ``--directions``, ``--out`` and the model options."""
-    parser.add_argument("--model", metavar="M", help="effects joined by +, e.g. lambert+ggx")
+    """Add ``--model``, ``--params``, ``--directions``, ``--out`` and the model options.
+
+    The model options have no argparse defaults (a value given in P.json must not look like a
+    conflict); the help shows :class:`~bayesbrdf.physics.model.ModelSpec`'s defaults.
+    """
+    from bayesbrdf.cli.args import effects_help, spec_default, wavelengths_help
+
+    def default(name: str) -> str:
+        return f" (default {spec_default(name)})"
+
+    parser.add_argument(
+        "--model", metavar="M", help=effects_help() + " (default: the 'model' of P.json)"
+    )
     parser.add_argument("--params", required=True, metavar="P.json", help="parameters file")
     parser.add_argument(
         "--directions", required=True, metavar="D.csv", help="CSV: " + ", ".join(DIRECTION_COLUMNS)
     )
     parser.add_argument("--out", metavar="F.csv", help="write the CSV here instead of stdout")
-    parser.add_argument("--fresnel", choices=FRESNELS, help="Fresnel form (default schlick)")
-    parser.add_argument("--masking", choices=MASKINGS, help="Smith masking form")
-    parser.add_argument("--channel-amplitudes", choices=CHANNEL_AMPLITUDES)
-    parser.add_argument("--spectral", metavar="MODE", help="effective (default) or bands:N")
+    parser.add_argument("--fresnel", choices=FRESNELS, help="Fresnel form" + default("fresnel"))
     parser.add_argument(
-        "--wavelengths",
-        metavar="R,G,B|PRESET",
-        help="effective wavelengths in µm, or a preset name (stiles-burch, srgb-cmf-centroid, "
-        "d65-weighted)",
+        "--masking", choices=MASKINGS, help="Smith masking form" + default("masking")
     )
+    parser.add_argument(
+        "--channel-amplitudes",
+        choices=CHANNEL_AMPLITUDES,
+        help="one PSD amplitude or one per channel" + default("channel_amplitudes"),
+    )
+    parser.add_argument(
+        "--spectral", metavar="MODE", help="effective or bands:N" + default("spectral")
+    )
+    parser.add_argument("--wavelengths", metavar="R,G,B|PRESET", help=wavelengths_help())
     parser.add_argument("--metal", choices=METALS, help="fix n, k of a conductor from tables")
-    parser.add_argument("--free-ks", action="store_const", const=True, default=None)
-    parser.add_argument("--free-wavelengths", action="store_const", const=True, default=None)
+    parser.add_argument(
+        "--free-ks",
+        action="store_const",
+        const=True,
+        default=None,
+        help="ks is a parameter with a conductor Fresnel (default: fixed to 1)",
+    )
+    parser.add_argument(
+        "--free-wavelengths",
+        action="store_const",
+        const=True,
+        default=None,
+        help="the wavelength ratios lambda_R/G, lambda_B/G are parameters (default: fixed)",
+    )
 
 
 def _merge_options(args: argparse.Namespace, doc: dict, where: str) -> dict:

@@ -33,8 +33,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--params", metavar="FILE.json", help="a truth file (model options and parameters)"
     )
     parser.add_argument("--out", required=True, metavar="F.binary", help="the MERL file to write")
-    parser.add_argument("--noise", type=float, metavar="S", help="log-normal noise sigma")
-    parser.add_argument("--seed", type=int, metavar="N", help="seed of the noise")
+    parser.add_argument(
+        "--noise",
+        type=float,
+        metavar="S",
+        help="log-normal noise sigma (default: the preset's or the truth file's)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        metavar="N",
+        help="seed of the noise (default: the preset's or the truth file's)",
+    )
 
 
 def truth_path_for(out: Path) -> Path:

@@ -50,18 +50,27 @@ def _check_plot(path: str | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fit the three hypotheses, decide, print (and plot)."""
+    from bayesbrdf.cli.output import stage_printer
+    from bayesbrdf.fitting import check_options, stage
     from bayesbrdf.wavelength import QUICK_MAX_STEPS, hypothesis_specs, wavelength_test
 
     base = model_from_args(args)
-    hypothesis_specs(base)  # refuse a bad base model before reading anything
+    specs = hypothesis_specs(base)  # refuse a bad base model before reading anything
     options = fit_options_from_args(args)
     if args.quick and args.max_steps is None:
         options = replace(
             options, max_steps=QUICK_MAX_STEPS, chunk=min(options.chunk, QUICK_MAX_STEPS)
         )
+    for spec in specs.values():  # walkers and priors against each hypothesis's parameters
+        check_options(options, spec)
     _check_plot(args.plot)
-    table = open_source_from_args(args.source, args)
-    result = wavelength_test(table, base, options, name=args.source)
+    say = stage_printer(args)
+    with stage(say, "loading", args.source):
+        table = open_source_from_args(args.source, args)
+    with stage(
+        say, "wavelength test", f"({len(specs)} fits: {', '.join(s.name for s in specs.values())})"
+    ):
+        result = wavelength_test(table, base, options, name=args.source)
     summary = result.summary
     if args.plot:
         from bayesbrdf.plots import plot_wavelength, save_figure

@@ -119,9 +119,12 @@ def test_resume_continues_bitwise(tmp_path, capsys):
 
 
 def _one_error_line(err: str) -> str:
+    """The one error line, last; stage lines ("bayesbrdf: loading ...") may come before it."""
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("bayesbrdf: error:"), err
-    return lines[0]
+    errors = [ln for ln in lines if ln.startswith("bayesbrdf: error:")]
+    assert len(errors) == 1 and lines[-1] == errors[0], err
+    assert all(ln.startswith("bayesbrdf: ") for ln in lines), err
+    return errors[0]
 
 
 def test_empty_channel_is_refused(tmp_path, capsys):
@@ -215,5 +218,7 @@ def test_surrogate_moves_need_more_steps_than_the_pilot(tmp_path, capsys):
          "--max-steps", "100", "--out", str(out)],
     )  # fmt: skip
     assert code == 2
-    assert "more steps than its pilot of 100; this fit has max_steps = 100" in _one_error_line(err)
+    line = _one_error_line(err)
+    assert "more steps than its pilot of 100; this fit has --max-steps 100" in line
+    assert line == err.strip()  # refused before loading: no stage line
     assert not out.exists()
