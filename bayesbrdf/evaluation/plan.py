@@ -39,6 +39,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 
@@ -95,7 +96,7 @@ def get_num_threads() -> int:
         return _THREADS
     from numba import config
 
-    return max(1, int(config.NUMBA_NUM_THREADS))
+    return max(1, int(config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
 
 
 def _kernels():
@@ -452,7 +453,8 @@ class Plan:
         self._col = {name: i for i, name in enumerate(self.parameter_names)}
         self._bounds = _parameter_bounds(spec)
         self._kind, n_bands = parse_spectral(spec.spectral)
-        self._bands = None  # (λ (N,), weights (3, N) with rows summing to 1) in bands mode
+        # (λ (N,), weights (3, N) with rows summing to 1) in bands mode
+        self._bands: tuple[np.ndarray, np.ndarray] | None = None
         if self._kind == "bands":
             from bayesbrdf.physics.spectral import band_weights, normalised_band_weights
 
@@ -604,7 +606,8 @@ class Plan:
         kn = _kernels()
         key = (self.spec.specular, self.spec.masking)
         if key not in geo.tables:
-            nodes = np.linspace(*np.log(TABLE_ALPHA_RANGE), TABLE_NODES)
+            log_lo, log_hi = np.log(TABLE_ALPHA_RANGE)
+            nodes = np.linspace(log_lo, log_hi, TABLE_NODES)
             smp = kn.Samples(*geo.exact, coef=np.zeros((0, 4, geo.rr_mean.size)))
             alphas, ndf, masking = np.exp(nodes), self._ndf_code(), self._masking_code()
             means = np.empty((nodes.size, geo.rr_mean.size))
@@ -680,7 +683,8 @@ class Plan:
         elif self._metal_walkers:
             from bayesbrdf.physics.fresnel import metal_ior
 
-            n, k = metal_ior(self.spec.metal, self._channel_wavelengths(theta))
+            metal = cast(str, self.spec.metal)  # _metal_walkers: a --metal table is set
+            n, k = metal_ior(metal, self._channel_wavelengths(theta))
             fres[:, 0::2], fres[:, 1::2] = n, k
         elif self._fresnel_code == kn.FRESNEL_CONDUCTOR:
             for i, c in enumerate(_RGB):
@@ -694,9 +698,9 @@ class Plan:
             nodes = self._table_nodes
             la = np.log(alpha)
             inside = (la >= nodes[0]) & (la <= nodes[-1])
-            i = np.clip(np.searchsorted(nodes, la, side="right") - 1, 0, nodes.size - 2)
-            tab_i = np.where(inside, i, -1).astype(np.int64)
-            tab_t = np.where(inside, la - nodes[i], 0.0)
+            cell = np.clip(np.searchsorted(nodes, la, side="right") - 1, 0, nodes.size - 2)
+            tab_i = np.where(inside, cell, -1).astype(np.int64)
+            tab_t = np.where(inside, la - nodes[cell], 0.0)
         q, e, mix = self._diffraction_terms(theta)
         sigma2 = np.zeros(w) if sigma0 is None else np.asarray(sigma0, dtype=float) ** 2
         return kn.Walkers(
@@ -745,7 +749,8 @@ class Plan:
         expo = -0.5 * (self._per_channel(theta, "psd_c") + 1.0)
         rr = d == "rayleigh-rice"
         if self._spectral_diffraction:  # one term per band (and channel)
-            lam, wts = self._bands  # (N,), (3, N)
+            # _spectral_diffraction implies bands mode, so _bands is set
+            lam, wts = cast(tuple[np.ndarray, np.ndarray], self._bands)  # (N,), (3, N)
             n_b = lam.size
             wts = wts * (16.0 * np.pi**2 / lam**4 if rr else 1.0)
             if d == "diffraction-free":
@@ -935,8 +940,12 @@ class GaussianData:
             mask=np.ascontiguousarray(m.T),
         )
 
-    def _run(self, mode: int, theta, sigma0) -> tuple[np.ndarray, np.ndarray]:
-        """(ok, result of the walkers that are ok)."""
+    def _run(self, mode: int, theta, sigma0) -> tuple[np.ndarray, Any]:
+        """(ok, result of the walkers that are ok).
+
+        The result is None when no walker is ok, else an array, or for ``MODE_LOG_RHO`` a pair
+        of arrays.
+        """
         plan = self.plan
         theta = plan._theta(theta)
         w = theta.shape[0]

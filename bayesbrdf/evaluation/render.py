@@ -335,7 +335,7 @@ def render_spheres(
         measured[i][on] = rho * cos_i
         plan = compile_plan(spec, DirectionScene.from_directions(wi, wo))
         model[i][on] = plan.evaluate(theta)[0] * cos_i
-        if draws is not None:
+        if sd is not None:  # i.e. draws is not None
             rad = plan.evaluate(np.asarray(draws, dtype=float)) * cos_i[None]
             sd[i][on] = rad.std(axis=0)
         lit[i] = on
