@@ -36,6 +36,7 @@ direction: angle noise below ``MAX_ANGLE_NOISE`` = 1/3 rad). Masked cells hold `
 
 import functools
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -468,7 +469,7 @@ class SpecularFit:
         return out
 
 
-def _nonneg_lstsq(gram: np.ndarray, rhs: np.ndarray, c0: np.ndarray):
+def _nonneg_lstsq(gram: np.ndarray, rhs: np.ndarray, c0: np.ndarray | float):
     """Batched ``min c0 − 2 c·rhs + c·gram·c`` over ``c ≥ 0``, by every active set.
 
     ``gram`` (..., k, k), ``rhs`` (..., k), ``c0`` (...); k is small (4). The problem is
@@ -843,7 +844,7 @@ class DetTest:
 
     def save_map(self, path) -> None:
         """Write the maps as an ``.npz`` holding exactly :data:`MAP_ARRAYS`, atomically."""
-        arrays = {name: np.asarray(getattr(self, name)) for name in MAP_ARRAYS}
+        arrays: dict[str, Any] = {name: np.asarray(getattr(self, name)) for name in MAP_ARRAYS}
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 

@@ -133,14 +133,14 @@ def find_map(
     # Keep finite-difference stencils inside the support.
     inner = np.column_stack([lo + 2 * h, hi - 2 * h])
 
-    optima, opt_vals = [], []
+    found, found_vals = [], []
     for c in chosen:
         x, v, n = _lbfgs(log_post, candidates[c], inner, h, maxiter)
         n_eval += n
-        optima.append(x)
-        opt_vals.append(v)
-    optima = np.asarray(optima)
-    opt_vals = np.asarray(opt_vals)
+        found.append(x)
+        found_vals.append(v)
+    optima = np.asarray(found)
+    opt_vals = np.asarray(found_vals)
     top = int(np.argmax(opt_vals))
     optima[top], opt_vals[top], n_newton = _newton(log_post, optima[top], inner, h, newton_steps)
     n_eval += n_newton

@@ -18,6 +18,7 @@ twice; it is kept out of the pointwise log-likelihood that LOO sees.
 """
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -286,7 +287,7 @@ class LogPosterior:
         base = comp.get("lambert", 0.0)
         ll_d = _normal(d.y, np.log(base + comp["diffraction"] + eps), s2)
         ll_s = _normal(d.y, np.log(base + comp["specular"] + eps), s2)
-        pi = self.mixture_prior[None]
+        pi = cast(np.ndarray, self.mixture_prior)[None]  # set for the mixture likelihood
         ll = np.logaddexp(np.log(pi) + ll_d, np.log1p(-pi) + ll_s)
         return np.where(d.mask, ll, 0.0)
 
@@ -307,7 +308,8 @@ class LogPosterior:
 
     def _dominance(self, x: np.ndarray) -> np.ndarray:
         theta, _ = self._split(x)
-        return self.beta * self.dominance(self.plan.evaluate(theta))
+        dominance = cast(DominanceTerm, self.dominance)  # only called with a dominance term
+        return self.beta * dominance(self.plan.evaluate(theta))
 
     def responsibilities(self, x: np.ndarray) -> np.ndarray:
         """Posterior probability that diffraction explains each point (mixture likelihood)."""
@@ -317,8 +319,9 @@ class LogPosterior:
         comp = self.plan.evaluate_components(theta)
         base = comp.get("lambert", 0.0)
         eps = self.plan.eps
-        a = np.log(self.mixture_prior) + _normal(d.y, np.log(base + comp["diffraction"] + eps), s2)
-        b = np.log1p(-self.mixture_prior) + _normal(d.y, np.log(base + comp["specular"] + eps), s2)
+        pi = cast(np.ndarray, self.mixture_prior)  # set for the mixture likelihood
+        a = np.log(pi) + _normal(d.y, np.log(base + comp["diffraction"] + eps), s2)
+        b = np.log1p(-pi) + _normal(d.y, np.log(base + comp["specular"] + eps), s2)
         return np.where(d.mask, np.exp(a - np.logaddexp(a, b)), 0.0)
 
 
