@@ -29,10 +29,13 @@ import os
 import socket
 import time
 from collections.abc import Callable, Iterable, Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 from urllib.parse import urlsplit
 
 from bayesbrdf.core.errors import BadInput
+
+if TYPE_CHECKING:
+    from distributed import Client, LocalCluster
 
 __all__ = [
     "CONNECT_TIMEOUT_S",
@@ -298,8 +301,8 @@ class DaskExecutor(Executor):
         if (address is None) == (n_local is None):
             raise ValueError("give exactly one of address and n_local")
         self._timeout = timeout
-        self._cluster = None
-        self._client = None
+        self._cluster: LocalCluster | None = None
+        self._client: Client | None = None
         self._n_local = n_local
         if address is not None:
             check_scheduler(address, timeout)
@@ -307,9 +310,9 @@ class DaskExecutor(Executor):
             self._connect(address)
         else:
             self.address = f"local:{n_local}"
-            self.n_workers = int(n_local)
+            self.n_workers = int(cast(int, n_local))  # exactly one of address, n_local is given
 
-    def _connect(self, target) -> None:
+    def _connect(self, target: "str | LocalCluster") -> None:
         from distributed import Client
 
         name = target if isinstance(target, str) else self.address

@@ -408,7 +408,8 @@ def make_tasks(
         if wavelength_base is not None:
             wl_options = wavelength_options or options
             jobs.append((source, "wavelength", wavelength_base, wl_options, "wavelength"))
-    tasks, names = [], {}
+    tasks: list[Task] = []
+    names: dict[str, str] = {}
     for source, kind, spec, opts, label in jobs:
         model_dict = spec.to_dict()
         model_key = json.dumps(model_dict, sort_keys=True)
@@ -509,7 +510,7 @@ def summary_rows(task: Task, run) -> tuple[list[dict], dict]:
     converged = bool(sampling.get("converged", False))
     rows = []
     for name, p in params.items():
-        row = {"source": task.source, "model": task.model, "parameter": name}
+        row: dict[str, Any] = {"source": task.source, "model": task.model, "parameter": name}
         for k in _NUMERIC:
             v = p.get(k)
             row[k] = float("nan") if v is None and k != "nested_r_hat" else v
@@ -866,7 +867,9 @@ def _reuse(task: Task, path: Path) -> tuple[TaskOutcome | None, str]:
 class _State:
     """Everything the output files are made from."""
 
-    def __init__(self, tasks, out_dir, settings, executor_info):
+    def __init__(
+        self, tasks: list[Task], out_dir: Path, settings: dict, executor_info: dict[str, Any]
+    ) -> None:
         self.tasks = tasks
         self.out_dir = out_dir
         self.settings = settings
@@ -891,7 +894,7 @@ class _State:
                 verdicts[t.source] = o.info.get("wavelength") or {}
             else:
                 rows += o.rows
-        columns = SUMMARY_COLUMNS
+        columns: tuple[str, ...] = SUMMARY_COLUMNS
         if any(t.kind == "wavelength" for t in self.tasks):
             columns = (*SUMMARY_COLUMNS, *WAVELENGTH_COLUMNS)
             rows = [r | verdicts.get(r["source"], {}) for r in rows]
