@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -182,7 +182,7 @@ class Run:
         """Write the run atomically to a NetCDF file; return its path."""
         from bayesbrdf.inference.results import write_run
 
-        return write_run(path, self.tree)
+        return write_run(Path(path), self.tree)
 
     def __repr__(self) -> str:
         s = self.summary
@@ -295,7 +295,7 @@ def read_run(path: str | os.PathLike) -> Run:
     """
     from bayesbrdf.inference.results import read_run as _read
 
-    return Run(_read(path))
+    return Run(_read(Path(path)))
 
 
 def summarize(run: Run | xarray.DataTree, var_names: list[str] | None = None) -> dict:
@@ -334,7 +334,7 @@ def summarize(run: Run | xarray.DataTree, var_names: list[str] | None = None) ->
     """
     from bayesbrdf.inference.results import summarize as _summarize
 
-    return _summarize(getattr(run, "tree", run), var_names)
+    return _summarize(cast("xarray.DataTree", getattr(run, "tree", run)), var_names)
 
 
 def derivative_test(source: Source, **options: Any) -> DetTest:
@@ -540,7 +540,7 @@ def render_spheres(
     if run is not None:
         from bayesbrdf.prediction import posterior_draws, posterior_mean, run_spec
 
-        tree = getattr(run, "tree", run)
+        tree = cast("xarray.DataTree", getattr(run, "tree", run))
         spec = run_spec(tree)
         names = spec.parameter_names
         theta = posterior_mean(tree, names)

@@ -55,6 +55,7 @@ import os
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -402,6 +403,9 @@ def bayesbrdf_fit(
     from bayesbrdf.fitting import QUICK, FitOptions, fit_table
     from bayesbrdf.inference.results import run_info, summarize
 
+    quick_options: dict[str, Any] = (
+        {k: QUICK[k] for k in ("n_candidates", "n_map_starts")} if quick else {}
+    )
     options = FitOptions(
         walkers=walkers,
         ensembles=ensembles,
@@ -411,7 +415,7 @@ def bayesbrdf_fit(
         min_ess=math.inf,
         det_prior_weight=1.0 if dominance else 0.0,
         moves=moves,
-        **({k: QUICK[k] for k in ("n_candidates", "n_map_starts")} if quick else {}),
+        **quick_options,
     )
     c0 = time.process_time()
     out = fit_table(table, spec, options)
@@ -532,7 +536,7 @@ def bench_peers(
         methods.append(bs)
         _say(log, bs)
     ratio, sampling_ratio, cpu_ratio = _ratios(bb, lm)
-    result = {
+    result: dict[str, Any] = {
         "workload": {
             "preset": PRESET,
             "model": spec.name,
