@@ -193,11 +193,13 @@ class Run:
             f"{s['n_walkers']} walkers x {s['n_ensembles']} ensembles",
             f"LOO elpd {loo.get('elpd', float('nan')):.1f}  "
             f"{'reliable' if loo.get('reliable') else 'UNRELIABLE (Pareto k)'}",
-            f"{'parameter':<16}{'mean':>12}{'sd':>12}{'hdi 3%':>12}{'hdi 97%':>12}",
+            f"{'parameter':<16}{'mean':>12}{'sd':>12}{'hdi 3%':>12}{'hdi 97%':>12}{'r_hat':>8}",
         ]
         for name, p in s["parameters"].items():
-            row = [p.get(k, float("nan")) for k in ("mean", "sd", "hdi_3%", "hdi_97%")]
-            lines.append(f"{name:<16}" + "".join(f"{v:>12.5g}" for v in row))
+            row = [p[k] for k in ("mean", "sd", "hdi_low", "hdi_high")]
+            lines.append(
+                f"{name:<16}" + "".join(f"{v:>12.5g}" for v in row) + f"{p['r_hat']:>8.3f}"
+            )
         if not s["converged"]:
             lines.append("not converged: do not read these numbers as a posterior")
         return "\n".join(lines)
@@ -311,8 +313,8 @@ def summarize(run: Run | xarray.DataTree, var_names: list[str] | None = None) ->
     Returns
     -------
     dict
-        ``{name: {"mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "ess_tail", "r_hat",
-        "nested_rhat", "units"}}``.
+        ``{name: {"mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat",
+        "nested_r_hat"}}``, the HDI at 94 %.
 
     See Also
     --------
