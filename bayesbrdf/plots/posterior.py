@@ -280,7 +280,7 @@ def plot_rank(run, *, var_names=None, grouped: bool = True, plot_collection=None
     Returns
     -------
     arviz_plots.PlotCollection
-        One panel per parameter.
+        One panel per parameter; colour = ensemble, with a legend titled ``ensemble``.
 
     See Also
     --------
@@ -296,12 +296,15 @@ def plot_rank(run, *, var_names=None, grouped: bool = True, plot_collection=None
     names = scalar_names(tree, var_names)
     data = by_ensemble(tree, names) if grouped else tree
     with quiet_arviz():
-        return arviz_plots.plot_rank(
+        pc = arviz_plots.plot_rank(
             data,
             var_names=names,
             plot_collection=plot_collection,
             **_common(kwargs, plot_collection, _wrapped(len(names))),
         )
+        if grouped and plot_collection is None:
+            pc.add_legend("chain", title="ensemble")
+    return pc
 
 
 def plot_forest(
@@ -338,7 +341,7 @@ def plot_forest(
     Returns
     -------
     arviz_plots.PlotCollection
-        Columns ``labels`` and ``forest``.
+        Columns ``labels`` and ``forest``; colour = ensemble, with a legend titled ``ensemble``.
 
     See Also
     --------
@@ -361,12 +364,16 @@ def plot_forest(
         data["posterior"] = scaled
     with quiet_arviz():
         n_lines = len(names) * (data["posterior"].sizes["chain"] if grouped else 1)
+        if grouped and plot_collection is None:
+            kwargs.setdefault("aes", {"color": ["chain"]})
         pc = arviz_plots.plot_forest(
             data,
             var_names=names,
             plot_collection=plot_collection,
             **_common(kwargs, plot_collection, (9.0, min(max(0.22 * n_lines + 1.2, 3.0), 30.0))),
         )
+        if grouped and plot_collection is None:
+            pc.add_legend("chain", title="ensemble")
     if standardize:
         ax = pc.viz["plot"].sel(column="forest").item()
         ax.set_xlabel("(value − pooled mean) / pooled sd")

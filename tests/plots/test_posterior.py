@@ -108,7 +108,10 @@ def test_rank_one_ecdf_per_ensemble(make_run):
     ecdf = pc.viz.children["ecdf_lines"]
     for name in NAMES:
         assert len(ecdf[name].values) == 3
+        assert len({to_rgba(ln.get_color()) for ln in ecdf[name].values}) == 3
         assert axes[name].get_title() == parameter_label(name)
+    (legend,) = figure(pc).legends
+    assert legend.get_title().get_text() == "ensemble" and len(legend.get_texts()) == 3
 
 
 def test_forest_standardised_one_interval_per_ensemble(make_run):
@@ -117,6 +120,9 @@ def test_forest_standardised_one_interval_per_ensemble(make_run):
     twigs = pc.viz.children["twig"]
     for name in NAMES:
         assert len(twigs[name].values) == 3
+        assert len({to_rgba(ln.get_color()) for ln in twigs[name].values}) == 3
+    (legend,) = figure(pc).legends
+    assert [t.get_text() for t in legend.get_texts()] == ["0", "1", "2"]
     forest_ax = pc.viz["plot"].sel(column="forest").item()
     assert forest_ax.get_xlabel() == "(value − pooled mean) / pooled sd"
     centres = [np.mean(ln.get_xdata()) for ln in twigs["alpha"].values]
