@@ -1,10 +1,12 @@
 """Execute the notebooks: ``.venv/bin/python scripts/run_notebooks.py [--quick] [NAME ...]``.
 
-Full mode (default) runs every notebook of ``notebooks/`` and rewrites it in place with its
-outputs (atomically, only when it ran without error); its figures go to ``results/figures/``.
-``--quick`` sets ``BAYESBRDF_QUICK=1`` (quick fits, fewer materials: what the test suite runs),
-writes the figures to a temporary folder (or ``--figures DIR``) and the executed notebooks only
-to ``--out DIR`` if given, so a quick run never touches the committed notebooks or figures.
+The notebooks are committed without outputs; they draw their figures when they run (the plot
+functions return figures, nothing is written to disk). This script executes every notebook of
+``notebooks/`` (or those named) and writes the executed copies, with their outputs, to
+``--out DIR`` if given; the committed notebooks are never rewritten. ``--quick`` sets
+``BAYESBRDF_QUICK=1`` (quick fits, fewer materials: what the test suite runs). ``--clear``
+executes nothing: it strips the outputs and execution counts of the committed notebooks in
+place (run it before committing a notebook you ran in Jupyter).
 
 The kernel is the interpreter that runs this script (e.g. ``.venv/bin/python``): a kernel spec
 ``bayesbrdf-venv`` with ``argv = [sys.executable, "-m", "ipykernel_launcher", ...]`` is written to
@@ -26,7 +28,14 @@ ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
 KERNEL_NAME = "bayesbrdf-venv"
 
-__all__ = ["execute_notebook", "kernel_manager", "main", "notebook_paths"]
+__all__ = [
+    "clear_outputs",
+    "execute_notebook",
+    "has_outputs",
+    "kernel_manager",
+    "main",
+    "notebook_paths",
+]
 
 
 def notebook_paths(names=None) -> list[Path]:
@@ -60,7 +69,25 @@ def kernel_manager(spec_dir: Path):
     return KernelManager(kernel_name=KERNEL_NAME, kernel_spec_manager=ksm)
 
 
-def execute_notebook(path: Path, *, quick: bool, figures: Path, timeout: int = 3600):
+def has_outputs(nb) -> bool:
+    """Whether any code cell of ``nb`` holds outputs or an execution count."""
+    return any(
+        c.get("outputs") or c.get("execution_count") is not None
+        for c in nb.cells
+        if c.cell_type == "code"
+    )
+
+
+def clear_outputs(nb):
+    """Strip every code cell's outputs and execution count (in place); return ``nb``."""
+    for c in nb.cells:
+        if c.cell_type == "code":
+            c.outputs = []
+            c.execution_count = None
+    return nb
+
+
+def execute_notebook(path: Path, *, quick: bool, timeout: int = 3600):
     """Execute one notebook in its folder; return the executed ``NotebookNode``.
 
     Raises
@@ -73,7 +100,6 @@ def execute_notebook(path: Path, *, quick: bool, figures: Path, timeout: int = 3
 
     env = {
         "BAYESBRDF_QUICK": "1" if quick else "0",
-        "BAYESBRDF_FIGURES": str(figures),
         "BAYESBRDF_DATA": os.environ.get("BAYESBRDF_DATA") or str(ROOT.parent / "shared" / "data"),
     }
     old = {k: os.environ.get(k) for k in (*env, "MPLBACKEND")}
@@ -112,25 +138,29 @@ def main(argv=None) -> int:
     """Run the notebooks; print one line per notebook."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", help="notebooks to run (default: all)")
-    parser.add_argument("--quick", action="store_true", help="BAYESBRDF_QUICK=1, nothing kept")
-    parser.add_argument("--figures", type=Path, help="figure folder (quick default: temporary)")
-    parser.add_argument("--out", type=Path, help="write executed notebooks here (quick mode)")
+    parser.add_argument("--quick", action="store_true", help="BAYESBRDF_QUICK=1 (short mode)")
+    parser.add_argument("--out", type=Path, help="write the executed notebooks here")
+    parser.add_argument("--clear", action="store_true", help="strip the committed outputs only")
     parser.add_argument("--timeout", type=int, default=3600, help="seconds per cell")
     args = parser.parse_args(argv)
 
     paths = notebook_paths(args.names)
-    if args.quick:
-        figures = args.figures or Path(tempfile.mkdtemp(prefix="bayesbrdf-figures-"))
-    else:
-        figures = args.figures or ROOT / "results" / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
+    if args.clear:
+        import nbformat
+
+        for path in paths:
+            nb = nbformat.read(path, as_version=4)
+            if has_outputs(nb):
+                _write(clear_outputs(nb), path)
+                print(f"cleared {path.name}", flush=True)
+        return 0
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
     failed = 0
     for path in paths:
         t0 = time.perf_counter()
         try:
-            nb = execute_notebook(path, quick=args.quick, figures=figures, timeout=args.timeout)
+            nb = execute_notebook(path, quick=args.quick, timeout=args.timeout)
         except Exception as e:  # report and go on with the next notebook
             failed += 1
             first = str(e).strip().splitlines()
@@ -142,10 +172,9 @@ def main(argv=None) -> int:
             continue
         if args.out:
             _write(nb, args.out / path.name)
-        elif not args.quick:
-            _write(nb, path)
         print(f"ok {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
-    print(f"figures in {figures}")
+    if args.out:
+        print(f"executed notebooks in {args.out}")
     return 1 if failed else 0
 
 

@@ -1,13 +1,16 @@
-"""Every notebook runs end to end in quick mode (``BAYESBRDF_QUICK=1``) and shows figures.
+"""The notebooks: stored without outputs, written against ``import bayesbrdf as bb``, and each runs
+end to end in quick mode (``BAYESBRDF_QUICK=1``) showing its figures without writing any file.
 
-The notebooks are executed by ``scripts/run_notebooks.py`` with a kernel that is this test's
-own interpreter (no registered Jupyter kernel needed). Figures go to a temporary folder: a test
-run never rewrites the committed notebooks or ``results/figures``.
+They are executed by ``scripts/run_notebooks.py`` with a kernel that is this test's own
+interpreter (no registered Jupyter kernel needed). The figures are the plot functions' returned
+figures, displayed in the notebook: nothing is written to disk, and a run never touches the
+committed notebooks or ``results/``.
 """
 
 import importlib.util
 from pathlib import Path
 
+import nbformat
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,8 +32,13 @@ PATHS = RUNNER.notebook_paths()
 
 
 def _snapshot():
-    files = [*(ROOT / "notebooks").glob("*"), *(ROOT / "results" / "figures").glob("*")]
+    """Every file under notebooks/ and results/ with its modification time."""
+    files = [p for d in ("notebooks", "results") for p in (ROOT / d).rglob("*") if p.is_file()]
     return {p: p.stat().st_mtime_ns for p in files}
+
+
+def _code(nb) -> str:
+    return "\n".join(c.source for c in nb.cells if c.cell_type == "code")
 
 
 def test_there_are_four_notebooks():
@@ -43,18 +51,35 @@ def test_there_are_four_notebooks():
 
 
 @pytest.mark.parametrize("path", PATHS, ids=[p.stem for p in PATHS])
-def test_notebook_runs_quick(path, tmp_path, request):
+def test_notebook_is_stored_without_outputs_and_uses_the_public_api(path):
+    nb = nbformat.read(path, as_version=4)
+    assert not RUNNER.has_outputs(nb), f"{path.name}: run scripts/run_notebooks.py --clear"
+    assert path.stat().st_size < 100_000
+    code = _code(nb)
+    assert "import bayesbrdf as bb" in code
+    assert "bb.plots." in code
+    for old in ("path=", "savefig", "Image(filename", "plots.domain", "BAYESBRDF_FIGURES"):
+        assert old not in code, f"{path.name} still has {old!r}"
+
+
+def test_clear_outputs_strips_what_a_run_leaves():
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("1")])
+    nb.cells[0].outputs = [nbformat.v4.new_output("stream", text="1")]
+    nb.cells[0].execution_count = 3
+    assert RUNNER.has_outputs(nb)
+    assert not RUNNER.has_outputs(RUNNER.clear_outputs(nb))
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.stem for p in PATHS])
+def test_notebook_runs_quick_and_shows_its_figures(path, request):
     if path.stem in NEEDS_DATA:
         request.getfixturevalue("data_dir")  # skips without BAYESBRDF_DATA
     before = _snapshot()
-    figures = tmp_path / "figures"
-    figures.mkdir()
-    nb = RUNNER.execute_notebook(path, quick=True, figures=figures, timeout=900)
+    nb = RUNNER.execute_notebook(path, quick=True, timeout=900)
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     images = [o for o in outputs if "image/png" in o.get("data", {})]
     assert images, f"{path.name} shows no image"
-    written = sorted(p.name for p in figures.glob("*.png"))
-    assert written and all(p.startswith(path.stem[:2] + "_") for p in written)
-    assert len(images) >= len(written)  # every figure written is also shown
-    assert _snapshot() == before  # nothing committed was touched
+    n_plots = _code(nb).count("bb.plots.plot_")
+    assert len(images) >= n_plots  # every figure drawn is shown (some cells draw in a loop)
+    assert _snapshot() == before  # no PNG written, nothing committed touched
