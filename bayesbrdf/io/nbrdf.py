@@ -80,7 +80,9 @@ def nbrdf_weights_path(explicit: str | os.PathLike | None = None) -> Path:
     try:
         home = get_data_home()
     except BadInput as e:
-        raise BadInput(f"nbrdf: sources need the weights file {DEFAULT_WEIGHTS}: {fix}") from e
+        env = os.environ.get(ENV_VAR)
+        why = f", but {ENV_VAR}={env} is not a folder" if env else ""
+        raise BadInput(f"nbrdf: sources need the weights file {DEFAULT_WEIGHTS}{why}: {fix}") from e
     path = home / DEFAULT_WEIGHTS
     if not path.is_file():
         where = f"{ENV_VAR}={os.environ[ENV_VAR]}" if os.environ.get(ENV_VAR) else "data folder"

@@ -80,3 +80,12 @@ def test_nbrdf_weights_use_the_data_home(tmp_path, monkeypatch):
     with pytest.raises(BadInput) as e:
         nbrdf_weights_path()
     assert ENV_VAR in str(e.value) and "nbrdf_weights=PATH" in str(e.value)
+
+
+def test_nbrdf_weights_name_a_missing_environment_folder(tmp_path, monkeypatch):
+    from bayesbrdf.io.nbrdf import nbrdf_weights_path
+
+    monkeypatch.setenv(ENV_VAR, str(tmp_path / "absent"))
+    with pytest.raises(BadInput) as e:
+        nbrdf_weights_path()
+    assert f"{ENV_VAR}={tmp_path / 'absent'} is not a folder" in str(e.value)
