@@ -239,12 +239,13 @@ def _digits(values, width: float) -> int:
     return int(min(12, max(3, top - math.floor(math.log10(width)) + 2)))
 
 
-def _g(value, digits: int) -> str:
+def _g(value, digits: int, keep_zeros: bool = False) -> str:
+    """``digits`` significant digits; with ``keep_zeros``, trailing zeros too (0.0100020)."""
     import math
 
     if value is None or not math.isfinite(value):
         return "-"
-    return f"{value:.{digits}g}"
+    return f"{value:{'#' if keep_zeros else ''}.{digits}g}"
 
 
 def _table(header: list[str], rows: list[list[str]], left: int = 1) -> list[str]:
@@ -309,10 +310,10 @@ def format_summary(s: dict) -> str:
         n = _digits([p["mean"], p["hdi_low"], p["hdi_high"]], p["hdi_high"] - p["hdi_low"])
         row = [
             name,
-            _g(p["mean"], n),
+            _g(p["mean"], n, True),
             _g(p["sd"], 3),
-            _g(p["hdi_low"], n),
-            _g(p["hdi_high"], n),
+            _g(p["hdi_low"], n, True),
+            _g(p["hdi_high"], n, True),
             f"{p['ess_bulk']:.0f}",
             f"{p['r_hat']:.3f}",
             "-" if nested is None else f"{nested:.3f}",
