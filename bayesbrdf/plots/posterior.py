@@ -558,8 +558,11 @@ def plot_pair(run, *, var_names=None, truths=None, plot_matrix=None, **kwargs):
         var_names = [n for n in scalar_names(tree) if n != "sigma0"]
     names = scalar_names(tree, var_names)
     kwargs.setdefault("marginal", True)
-    side = 2.2 * len(names) + 0.8
-    with quiet_arviz():
+    import arviz_base
+
+    side = min(2.2 * len(names) + 0.8, 24.0)
+    limit = max(arviz_base.rcParams["plot.max_subplots"], len(names) ** 2)
+    with quiet_arviz(), arviz_base.rc_context({"plot.max_subplots": limit}):
         pm = arviz_plots.plot_pair(
             _pooled(tree, names),
             var_names=names,

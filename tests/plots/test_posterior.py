@@ -190,3 +190,14 @@ def test_pair_grid_labels_and_truths(make_run):
         assert xs == [pytest.approx(TRUTH[n])]
     assert "truth" in figure(pm).get_suptitle()
     assert plot_pair(make_run(), var_names=["alpha", "sigma0"]).viz["plot"].shape == (2, 2)
+
+
+def test_pair_of_a_full_model_is_not_refused(make_run):
+    """11 physical parameters: 121 panels, over arviz-plots' default limit of 40."""
+    import xarray as xr
+
+    run = make_run(draws=20)
+    post = run["posterior"].to_dataset()
+    wide = xr.Dataset({f"p{i}": post["alpha"] + i for i in range(7)}, coords=post.coords)
+    tree = xr.DataTree.from_dict({"/": xr.Dataset(attrs=dict(run.attrs)), "posterior": wide})
+    assert plot_pair(tree, truths={}).viz["plot"].shape == (7, 7)
