@@ -369,7 +369,8 @@ def fit_table(
         parameters. Values on or beyond a prior's bounds are moved just inside.
     progress : callable, optional
         Told each stage as it starts and ends (derivative test, MAP, sampling, run): see
-        :func:`stage`. ``options.progress`` adds the sampler's bar.
+        :func:`stage`; without the sampler's bar (``options.progress``), also each
+        convergence check (``"sampling: step 400 of 6000, ..."``).
 
     Returns
     -------
@@ -474,6 +475,7 @@ def fit_table(
             backend=options.backend,
             resume=options.resume,
             progress=options.progress,
+            report=progress,
             names=names,
             moves=options.moves,
             pilot=DEFAULT_PILOT,

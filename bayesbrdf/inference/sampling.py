@@ -431,6 +431,7 @@ def run_ensembles(
     backend: str | Path | None = None,
     resume: bool = False,
     progress: bool = False,
+    report: Callable[[str], None] | None = None,
     names: Sequence[str] | None = None,
     moves: str = "de-stretch",
     pilot: int = DEFAULT_PILOT,
@@ -460,6 +461,9 @@ def run_ensembles(
         Continue the run stored in ``backend`` (its seed and shapes must match).
     progress : bool, default False
         Show a tqdm progress bar on stderr.
+    report : callable, optional
+        Without the bar: told each convergence check in one line (``"sampling: step 400 of
+        6000, tau 24, nested R-hat 1.052, min ESS 120"``), for logs that are no terminal.
     names : sequence of str, optional
         Parameter names for the diagnostics (default ``p0``, ``p1``, ...).
     moves : {"de-stretch", "surrogate"}, default "de-stretch"
@@ -593,6 +597,14 @@ def run_ensembles(
             if done % chunk and done < max_steps:
                 continue  # a surrogate fit, not a check point
             check = _check(samplers, names, ensemble, **thresholds)
+            if bar is None and report is not None:
+                diag = check.diagnostics
+                report(
+                    f"sampling: step {done} of {max_steps}, tau {float(np.max(check.tau)):.0f}, "
+                    f"nested R-hat {diag.get('max_nested_rhat', float('nan')):.3f}, "
+                    f"min ESS {diag.get('min_ess_bulk', float('nan')):.0f}"
+                    + (" (converged)" if check.converged else "")
+                )
             if bar is not None:
                 diag = check.diagnostics
                 bar.set_postfix(

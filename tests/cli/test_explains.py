@@ -285,6 +285,7 @@ def test_a_line_per_stage_on_stderr(cheap_fit):
     json.loads(stdout)  # stdout stays one JSON document
     lines = stderr.splitlines()
     assert lines[0] == "bayesbrdf: loading synthetic:metal-no-diffraction …"
+    assert re.search(r"^bayesbrdf: sampling: step 40 of 40, tau \d+, nested R-hat", stderr, re.M)
     for what in ("loading", "derivative test", "MAP", "sampling", "building the run", "writing"):
         starts = [ln for ln in lines if ln.startswith(f"bayesbrdf: {what} ")]
         assert starts and starts[0].endswith("…"), (what, lines)
@@ -358,8 +359,11 @@ def test_the_python_api_gets_the_stages_too():
         opts,
         progress=messages.append,
     )
-    assert [m.split(" ")[0] for m in messages[::2]] == ["derivative", "MAP", "sampling", "building"]
-    assert all(m.endswith(" s") for m in messages[1::2])
+    checks = [m for m in messages if m.startswith("sampling: step ")]
+    assert checks and checks[-1].startswith("sampling: step 20 of 20, tau ")
+    stages = [m for m in messages if m not in checks]
+    assert [m.split(" ")[0] for m in stages[::2]] == ["derivative", "MAP", "sampling", "building"]
+    assert all(m.endswith(" s") for m in stages[1::2])
 
 
 # ---- the summary table ------------------------------------------------------------------------
