@@ -13,6 +13,7 @@ if TYPE_CHECKING:
 __all__ = [
     "SOURCE_HELP",
     "add_model_arguments",
+    "check_source_options",
     "effects_help",
     "add_source_argument",
     "model_from_args",
@@ -53,6 +54,29 @@ def open_source_from_args(spec: str, args: argparse.Namespace) -> BRDFTable:
         allow_nonfinite=bool(getattr(args, "allow_nonfinite", False)),
         convention=getattr(args, "convention", "centre") or "centre",
     )
+
+
+def check_source_options(spec: str, args: argparse.Namespace) -> None:
+    """Refuse bad source options before anything is read.
+
+    The weights of an ``nbrdf:`` source (found, a file); a negative or non-finite
+    ``--synthetic-noise``.
+
+    Raises
+    ------
+    BadInput
+        One line naming the option.
+    """
+    import math
+
+    from bayesbrdf.io.nbrdf import nbrdf_weights_path
+    from bayesbrdf.io.sources import NBRDF_PREFIX
+
+    noise = getattr(args, "synthetic_noise", None)
+    if noise is not None and not (math.isfinite(noise) and noise >= 0):
+        raise BadInput(f"--synthetic-noise {noise}: must be a finite number >= 0")
+    if spec.startswith(NBRDF_PREFIX):
+        nbrdf_weights_path(getattr(args, "nbrdf_weights", None))
 
 
 def parse_wavelengths(text: str) -> list[float]:

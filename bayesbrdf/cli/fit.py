@@ -5,6 +5,7 @@ import argparse
 from bayesbrdf.cli.args import (
     add_model_arguments,
     add_source_argument,
+    check_source_options,
     model_from_args,
     open_source_from_args,
 )
@@ -214,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
     spec = model_from_args(args)
     options = replace(fit_options_from_args(args), backend=args.backend, resume=bool(args.resume))
     check_options(options, spec)
+    check_source_options(args.source, args)
     out = check_out(args.out, backend=args.backend)
     say = stage_printer(args)
     with stage(say, "loading", args.source):

@@ -14,6 +14,7 @@ from pathlib import Path
 from bayesbrdf.cli.args import (
     add_model_arguments,
     add_source_argument,
+    check_source_options,
     model_from_args,
     open_source_from_args,
 )
@@ -64,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     for spec in specs.values():  # walkers and priors against each hypothesis's parameters
         check_options(options, spec)
     _check_plot(args.plot)
+    check_source_options(args.source, args)
     say = stage_printer(args)
     with stage(say, "loading", args.source):
         table = open_source_from_args(args.source, args)

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from bayesbrdf.batch.executors import WORKER_ENV, LocalPool, worker_info
 from bayesbrdf.batch import tasks as batch_mod
+from bayesbrdf.batch.executors import WORKER_ENV, LocalPool, worker_info
 from bayesbrdf.cli import main
 from bayesbrdf.fitting import FitOptions, with_quick
 from bayesbrdf.inference.results import read_run, run_info, summarize

@@ -212,6 +212,14 @@ def test_output_paths_before_loading(no_loading, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_source_options_before_loading(no_loading, tmp_path, capsys):
+    out = str(tmp_path / "r.nc")
+    nbrdf = ["fit", "nbrdf:brass", "--model", "lambert+ggx", "--out", out]
+    _refused(capsys, [*nbrdf, "--nbrdf-weights", str(tmp_path / "w.npz")], "--nbrdf-weights")
+    _refused(capsys, [*FIT, "--out", out, "--synthetic-noise", "-1"], "--synthetic-noise -1")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_wavelength_and_batch_check_before_loading(no_loading, tmp_path, capsys, monkeypatch):
     import bayesbrdf.batch.tasks
 
