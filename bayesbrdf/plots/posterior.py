@@ -194,14 +194,19 @@ def _wrapped(n: int) -> tuple[float, float]:
     return (3.4 * cols, 2.6 * -(-n // 4) + 0.4)
 
 
-def _tidy(pc):
-    """At most four plain ticks per x axis (arviz's defaults crowd narrow panels)."""
+def _tidy(pc, *, n_ticks: int = 4, rotate: float = 0.0):
+    """Few plain ticks per axis (arviz's defaults crowd narrow panels with offset notation)."""
     from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
     for ax in figure_of(pc).axes:
-        ax.xaxis.set_major_locator(MaxNLocator(4))
-        if isinstance(ax.xaxis.get_major_formatter(), ScalarFormatter):
-            ax.xaxis.get_major_formatter().set_useOffset(False)
+        for axis in (ax.xaxis, ax.yaxis):
+            if not len(axis.get_majorticklocs()) or not axis.get_visible():
+                continue  # an axis arviz-plots removed stays removed
+            axis.set_major_locator(MaxNLocator(n_ticks))
+            if isinstance(axis.get_major_formatter(), ScalarFormatter):
+                axis.get_major_formatter().set_useOffset(False)
+        if rotate:
+            ax.tick_params(axis="x", labelrotation=rotate)
     return pc
 
 
@@ -569,7 +574,7 @@ def plot_pair(run, *, var_names=None, truths=None, plot_matrix=None, **kwargs):
             plot_matrix=plot_matrix,
             **_common(kwargs, plot_matrix, (side, side)),
         )
-    _tidy(pm)
+    _tidy(pm, n_ticks=3, rotate=35.0)
     truth = _run_truths(tree, truths)
     axes = pm.viz["plot"]
     for i, n in enumerate(names):  # the truth: a vertical line on the diagonal, a cross below
