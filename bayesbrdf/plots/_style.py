@@ -130,13 +130,13 @@ def _close(fig) -> None:
         plt.close(fig)
 
 
-def new_figure(fig, width: float, height: float, *, layout: str | None = "constrained"):
+def new_figure(fig, width: float, height: float):
     """``fig`` itself (a Figure or SubFigure to draw into) or a new pyplot-free Figure."""
     if fig is not None:
         return fig
     from matplotlib.figure import Figure
 
-    return Figure(figsize=(width, height), dpi=100, layout=layout)
+    return Figure(figsize=(width, height), dpi=100, layout="constrained")
 
 
 def as_tree(run):
