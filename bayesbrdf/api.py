@@ -526,7 +526,7 @@ def render_spheres(
 
     See Also
     --------
-    bayesbrdf.plots.plot_render : The labelled figure.
+    bayesbrdf.plots.plot_spheres : The labelled figure.
 
     Examples
     --------

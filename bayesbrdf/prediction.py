@@ -5,7 +5,7 @@ in natural units and, in ``observed_data``, the data ``y = log(ρ̄ + ε)`` of e
 (cell, channel) with the cell's indices in ``constant_data``. These helpers turn it back into
 things to evaluate: the :class:`~bayesbrdf.physics.model.ModelSpec`, parameter arrays in the column
 order of a plan, the source table (rebuilt from the run's provenance), and the posterior
-predictive check over (θh, θd) that :func:`bayesbrdf.plots.domain.plot_ppc` draws.
+predictive check over (θh, θd) that :func:`bayesbrdf.plots.plot_ppc` draws.
 """
 
 from dataclasses import dataclass

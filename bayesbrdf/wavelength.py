@@ -557,7 +557,7 @@ def ratio_summary(fits: Mapping[str, FitOutput]) -> tuple[dict, dict | None]:
 
 @dataclass
 class FigureData:
-    """What :func:`bayesbrdf.plots.domain.plot_wavelength` draws for one source.
+    """What :func:`bayesbrdf.plots.plot_wavelength` draws for one source.
 
     Attributes
     ----------

@@ -1,7 +1,11 @@
 """Sphinx configuration of the bayesbrdf documentation (``make docs``).
 
-Built offline: no intersphinx. Notebooks are rendered with their stored outputs, not executed.
+Built offline: no intersphinx. The notebooks are stored without outputs and executed by the
+build, in quick mode (``BAYESBRDF_QUICK=1`` unless set otherwise: short but real runs, which the
+notebooks label as such); an error in a notebook fails the build.
 """
+
+import os
 
 from docutils import nodes
 from sphinx.application import Sphinx
@@ -28,7 +32,11 @@ myst_enable_extensions = ["colon_fence", "dollarmath", "deflist"]
 myst_heading_anchors = 3
 # Resolve [](#target) links in the std domain only: sphinx-argparse warns on every lookup.
 myst_ref_domains = ["std"]
-nb_execution_mode = "off"
+os.environ.setdefault("BAYESBRDF_QUICK", "1")  # inherited by the notebooks' kernels
+nb_execution_mode = "force"
+nb_execution_timeout = 1800
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
 
 autosummary_generate = True
 templates_path = ["_templates"]  # module pages document their public members
