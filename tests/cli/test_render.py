@@ -48,13 +48,13 @@ def tiny_fit(tmp_path_factory):
 
 def test_noiseless_truth_matches_measured(tmp_path, capsys):
     out = tmp_path / "spheres.png"
-    argv = ["render", *NOISELESS, "--out", str(out), "--size", "64", "--json"]
+    argv = ["render", *NOISELESS, "--out", str(out), "--size", "64", "--json", "--bare"]
     code, stdout, err = run_cli(argv, capsys)
     assert code == 0, err
     j = json.loads(stdout)
     assert j["out"] == str(out) and j["model"] == "truth" and j["panels"] == ["measured", "model"]
     img = imread(out)
-    assert img.shape[:2] == (64, 128) and j["shape"] == [64, 128, 3]
+    assert img.shape[:2] == (64, 128) and j["shape"] == [64, 128, 3] and not j["labelled"]
     assert j["median_relative_difference"] < 0.02
     assert listing(tmp_path) == ["spheres.png"]
 
@@ -77,7 +77,7 @@ def test_noiseless_truth_matches_measured(tmp_path, capsys):
 
 def test_several_lights_stack_rows(tmp_path, capsys):
     out = tmp_path / "s.png"
-    argv = ["render", *NOISELESS, "--out", str(out), "--size", "32"]
+    argv = ["render", *NOISELESS, "--out", str(out), "--size", "32", "--bare"]
     code, stdout, err = run_cli([*argv, "--light-angles", "45,0", "20,90", "60,200"], capsys)
     assert code == 0, err
     assert imread(out).shape[:2] == (96, 64)
@@ -88,6 +88,7 @@ def test_with_a_run_adds_the_sd_image(tiny_fit, tmp_path, capsys):
     run_path, _ = tiny_fit
     out = tmp_path / "post.png"
     argv = ["render", NOISELESS[0], "--run", str(run_path), "--out", str(out), "--size", "40"]
+    argv.append("--bare")
     code, stdout, err = run_cli([*argv, "--draws", "16", "--json"], capsys)
     assert code == 0, err
     j = json.loads(stdout)
@@ -98,6 +99,19 @@ def test_with_a_run_adds_the_sd_image(tiny_fit, tmp_path, capsys):
     sd = img[:, 80:, :3]
     assert sd.max() > 0.5  # exposed on its own scale
     assert j["median_relative_difference"] < 0.05
+
+
+def test_default_output_is_the_labelled_figure(tmp_path, capsys):
+    """Titles, light angles and exposure are on the image (plots.plot_spheres draws them)."""
+    out = tmp_path / "labelled.png"
+    argv = ["render", *NOISELESS, "--out", str(out), "--size", "32", "--json"]
+    code, stdout, err = run_cli([*argv, "--light-angles", "45,0", "30,90"], capsys)
+    assert code == 0, err
+    j = json.loads(stdout)
+    img = imread(out)
+    assert j["labelled"] and list(img.shape) == j["shape"]
+    assert img.shape[0] > 2 * 32 and img.shape[1] > 2 * 32  # room for the labels
+    assert listing(tmp_path) == ["labelled.png"]
 
 
 @pytest.mark.parametrize(
@@ -134,7 +148,7 @@ def test_real_source_needs_a_run(tmp_path, capsys, data_dir):
 
 def test_posterior_predictive_of_a_run(tiny_fit, tmp_path):
     from bayesbrdf.inference.results import read_run
-    from bayesbrdf.plots.domain import plot_ppc
+    from bayesbrdf.plots import plot_ppc
     from bayesbrdf.prediction import reduced_predictive
 
     run_path, fit = tiny_fit
@@ -148,7 +162,7 @@ def test_posterior_predictive_of_a_run(tiny_fit, tmp_path):
     # the same maps when the reduced data are rebuilt from the run's provenance
     again = reduced_predictive(run, n_draws=8)
     np.testing.assert_allclose(again.m[again.observed], pred.m[pred.observed])
-    fig = plot_ppc(pred, path=tmp_path / "ppc.png")
+    fig = plot_ppc(pred)
     assert len([a for a in fig.axes if a.get_label() != "<colorbar>"]) == 9
 
     other = open_source("synthetic:metal-diffraction")
