@@ -1,6 +1,6 @@
 """Batch results for the README: ``.venv/bin/python scripts/make_batch_results.py``.
 
-Runs two batches through :func:`bayesbrdf.batch.tasks.run_batch` (the code behind ``bayesbrdf
+Runs two batches through :func:`bayesbrdf.batch.runner.run_batch` (the code behind ``bayesbrdf
 batch``) and writes, under ``results/``:
 
 - ``synthetic_suite.csv`` and ``synthetic_suite.md``: recovery on every synthetic preset,
@@ -66,7 +66,7 @@ def _executor(args, n_tasks: int):
 
 
 def _batch(tasks, out: Path, args, label: str):
-    from bayesbrdf.batch.tasks import run_batch
+    from bayesbrdf.batch.runner import run_batch
 
     out.mkdir(parents=True, exist_ok=True)
     with _executor(args, len(tasks)) as executor:
@@ -117,7 +117,8 @@ def _facts(out: Path) -> dict:
 
 
 def synthetic_suite(args) -> None:
-    from bayesbrdf.batch.tasks import make_tasks, read_summary
+    from bayesbrdf.batch.runner import read_summary
+    from bayesbrdf.batch.tasks import make_tasks
     from bayesbrdf.io.synthetic import PRESETS
 
     options = _options(args.full)
@@ -198,7 +199,9 @@ def synthetic_suite(args) -> None:
 
 
 def nbrdf_summary(args) -> None:
-    from bayesbrdf.batch.tasks import SourceOptions, expand_sources, make_tasks, read_summary
+    from bayesbrdf.batch.runner import read_summary
+    from bayesbrdf.batch.sources import expand_sources
+    from bayesbrdf.batch.tasks import SourceOptions, make_tasks
     from bayesbrdf.io.nbrdf import nbrdf_weights_path
     from bayesbrdf.physics.model import ModelSpec
 

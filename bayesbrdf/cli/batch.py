@@ -2,7 +2,7 @@
 
 Everything is checked before ``DIR`` is created: the models and fit options, the sources (each
 must match something), the scheduler (reached with a short timeout). Then
-:func:`bayesbrdf.batch.tasks.run_batch` fits every (source, model) pair that has no complete run in
+:func:`bayesbrdf.batch.runner.run_batch` fits every (source, model) pair that has no complete run in
 ``DIR`` yet. Exit 0 when every task is done, 1 when some failed (the last line says how many
 and points to ``errors.csv``), 2 for bad input (nothing written), 130 when interrupted
 (SIGINT or SIGTERM; the finished runs stay).
@@ -146,7 +146,9 @@ def _sigterm_interrupts():
 def run(args: argparse.Namespace) -> int:
     """Check everything, create DIR, run the batch, report; return the exit code."""
     from bayesbrdf.batch.executors import make_executor
-    from bayesbrdf.batch.tasks import expand_sources, make_tasks, run_batch
+    from bayesbrdf.batch.runner import run_batch
+    from bayesbrdf.batch.sources import expand_sources
+    from bayesbrdf.batch.tasks import make_tasks
     from bayesbrdf.fitting import check_options
 
     specs = _specs(args)

@@ -6,14 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from bayesbrdf.batch.tasks import (
-    SourceOptions,
-    expand_sources,
-    make_tasks,
-    safe_name,
-    source_key,
-    task_seed,
-)
+from bayesbrdf.batch.sources import expand_sources, source_key
+from bayesbrdf.batch.tasks import SourceOptions, make_tasks, safe_name, task_seed
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.fitting import FitOptions
 from bayesbrdf.io.synthetic import PRESETS

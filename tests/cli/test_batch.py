@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from bayesbrdf.batch import runner
 from bayesbrdf.batch import tasks as batch_mod
 from bayesbrdf.batch.executors import WORKER_ENV, LocalPool, worker_info
 from bayesbrdf.cli import main
@@ -243,16 +244,16 @@ def test_resume_reuses_only_runs_with_the_same_settings(local_batch, tmp_path):
         [ModelSpec.parse("lambert+ggx")],
         _cheap_options(seed=0),
     )[0]
-    outcome, why = batch_mod._reuse(task, target)
+    outcome, why = runner._reuse(task, target)
     assert why == "complete" and outcome.rows
     other = batch_mod.make_tasks(
         ["synthetic:plastic"],
         [task.spec],
         _cheap_options(seed=1),
     )[0]
-    assert batch_mod._reuse(other, target) == (None, "settings changed")
+    assert runner._reuse(other, target) == (None, "settings changed")
     target.write_bytes(b"garbage")
-    assert batch_mod._reuse(task, target) == (None, "unreadable")
+    assert runner._reuse(task, target) == (None, "unreadable")
 
 
 def _cheap_options(seed: int):
@@ -358,13 +359,13 @@ def crashing_task(task, out_path, token):
 def test_dead_worker_fails_only_its_task(tmp_path):
     tasks = batch_mod.make_tasks(GOOD, [ModelSpec.parse("lambert+ggx")], FitOptions())
     with LocalPool(2) as pool:
-        result = batch_mod.run_batch(tasks, tmp_path, pool, task_fn=crashing_task)
+        result = runner.run_batch(tasks, tmp_path, pool, task_fn=crashing_task)
     names = {t.source: t.name for t in tasks}
     assert result.failed == [names["synthetic:sharp"]]
     assert sorted(result.done) == sorted(names[s] for s in GOOD if s != "synthetic:sharp")
     manifest = json.loads((tmp_path / "batch.json").read_text())
     sharp = next(t for t in manifest["tasks"] if t["source"] == "synthetic:sharp")
-    assert sharp["attempts"] == batch_mod.MAX_ATTEMPTS
+    assert sharp["attempts"] == runner.MAX_ATTEMPTS
     assert re.search(r"worker process died \d times", sharp["error"])
     errors = read_csv(tmp_path / "errors.csv")
     assert [e["source"] for e in errors] == ["synthetic:sharp"]
@@ -407,7 +408,7 @@ def test_wavelength_verdict_columns_and_resume(tmp_path):
     ]
     assert tasks[1].seed != tasks[0].seed
     pool = LocalPool(1)
-    result = batch_mod.run_batch(tasks, tmp_path, pool, task_fn=stub_task)
+    result = runner.run_batch(tasks, tmp_path, pool, task_fn=stub_task)
     assert len(result.done) == 4
     rows = read_csv(tmp_path / "summary.csv")
     assert list(rows[0]) == [*batch_mod.SUMMARY_COLUMNS, *batch_mod.WAVELENGTH_COLUMNS]
@@ -420,7 +421,7 @@ def test_wavelength_verdict_columns_and_resume(tmp_path):
     # fit "runs" are not readable runs, so those are redone)
     first = (tmp_path / tasks[1].filename).stat().st_mtime_ns
     with pool:
-        again = batch_mod.run_batch(tasks[:2], tmp_path, pool, task_fn=stub_task)
+        again = runner.run_batch(tasks[:2], tmp_path, pool, task_fn=stub_task)
     assert again.skipped == [tasks[1].name]
     assert (tmp_path / tasks[1].filename).stat().st_mtime_ns == first
     assert read_csv(tmp_path / "summary.csv")[0]["wavelength_verdict"] == "consistent"
@@ -437,7 +438,7 @@ def remote_task(task, out_path, token):
 def test_results_come_back_when_workers_do_not_share_the_folder(tmp_path):
     tasks = batch_mod.make_tasks(GOOD[:1], [ModelSpec.parse("lambert+ggx")], FitOptions())
     with LocalPool(1) as pool:
-        result = batch_mod.run_batch(tasks, tmp_path, pool, task_fn=remote_task)
+        result = runner.run_batch(tasks, tmp_path, pool, task_fn=remote_task)
     assert result.done == [tasks[0].name]
     # the client wrote what the worker sent; the token told the worker it shares the folder
     assert (tmp_path / tasks[0].filename).read_bytes() == f"{tasks[0].name} True False".encode()

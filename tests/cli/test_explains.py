@@ -221,10 +221,10 @@ def test_source_options_before_loading(no_loading, tmp_path, capsys):
 
 
 def test_wavelength_and_batch_check_before_loading(no_loading, tmp_path, capsys, monkeypatch):
-    import bayesbrdf.batch.tasks
+    import bayesbrdf.batch.sources
 
     monkeypatch.setattr(
-        bayesbrdf.batch.tasks,
+        bayesbrdf.batch.sources,
         "expand_sources",
         lambda *a, **k: pytest.fail("batch expanded its sources before checking its options"),
     )
