@@ -347,7 +347,7 @@ def derivative_test(source: Source, **options: Any) -> DetTest:
     source : str, os.PathLike or BRDFTable
         A source for :func:`open_source`, or a table.
     **options
-        Passed to :func:`bayesbrdf.dettest.derivatives.run_dettest`: ``threshold``,
+        Passed to :func:`bayesbrdf.dettest.derivatives.compute_dettest`: ``threshold``,
         ``prior`` (``"ratio"`` or ``"threshold"``), ``min_discriminability``, ``tau``,
         ``pi_min``.
 
@@ -373,12 +373,12 @@ def derivative_test(source: Source, **options: Any) -> DetTest:
     >>> det.to_json()["n_diffraction_cells"] > 0
     True
     """
-    from bayesbrdf.dettest.derivatives import run_dettest
+    from bayesbrdf.dettest.derivatives import compute_dettest
     from bayesbrdf.reduction import reduce_table
 
     table = _table(source)
     options.setdefault("name", table.name)
-    return run_dettest(reduce_table(table), **options)
+    return compute_dettest(reduce_table(table), **options)
 
 
 def wavelength_test(

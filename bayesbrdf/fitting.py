@@ -19,8 +19,8 @@ from bayesbrdf.core.table import CHANNELS, BRDFTable
 from bayesbrdf.dettest.derivatives import (
     DetTest,
     auto_includes_diffraction,
+    compute_dettest,
     n_diffraction_cells,
-    run_dettest,
 )
 from bayesbrdf.evaluation.plan import PHI_MODES, RawScene, ReducedScene, compile_plan
 from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
@@ -387,7 +387,7 @@ def fit_table(
     with stage(progress, "derivative test", f"on {name}"):
         reduced = reduce_table(table)
         _check_channels(reduced, name)
-        det = run_dettest(reduced)
+        det = compute_dettest(reduced)
     spec = spec.resolve_auto(auto_includes_diffraction(det))
     if options.scene == "raw":
         scene, data, (ih, id_) = _raw_scene(table, reduced, options)
@@ -424,7 +424,7 @@ def fit_table(
         mixture_prior=det.prior[ih, id_] if options.likelihood == "mixture" else None,
     )
 
-    from bayesbrdf.inference.sampling import run_ensembles
+    from bayesbrdf.inference.sampling import sample_ensembles
     from bayesbrdf.inference.start import ensemble_starts, find_map
 
     # The MAP and the Laplace starts use the likelihood alone: with thousands of cells the
@@ -464,7 +464,7 @@ def fit_table(
         f"({options.moves} moves)",
     )
     with sampling:
-        result = run_ensembles(
+        result = sample_ensembles(
             post,
             starts,
             seed=options.seed,

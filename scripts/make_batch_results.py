@@ -1,6 +1,6 @@
 """Batch results for the README: ``.venv/bin/python scripts/make_batch_results.py``.
 
-Runs two batches through :func:`bayesbrdf.batch.runner.run_batch` (the code behind ``bayesbrdf
+Runs two batches through :func:`bayesbrdf.batch.runner.execute_batch` (the code behind ``bayesbrdf
 batch``) and writes, under ``results/``:
 
 - ``synthetic_suite.csv`` and ``synthetic_suite.md``: recovery on every synthetic preset,
@@ -66,11 +66,11 @@ def _executor(args, n_tasks: int):
 
 
 def _batch(tasks, out: Path, args, label: str):
-    from bayesbrdf.batch.runner import run_batch
+    from bayesbrdf.batch.runner import execute_batch
 
     out.mkdir(parents=True, exist_ok=True)
     with _executor(args, len(tasks)) as executor:
-        result = run_batch(
+        result = execute_batch(
             tasks,
             out,
             executor,

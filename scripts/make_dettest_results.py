@@ -26,7 +26,7 @@ import numpy as np
 
 from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.core.table import CHANNELS, BRDFTable
-from bayesbrdf.dettest.derivatives import run_dettest
+from bayesbrdf.dettest.derivatives import compute_dettest
 from bayesbrdf.io.nbrdf import nbrdf_names, nbrdf_weights_path
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.io.synthetic import PRESETS
@@ -104,7 +104,7 @@ def run_nbrdf(weights: Path, out: Path) -> tuple[list[dict], dict, list[float]]:
         table = open_source(f"nbrdf:{name}", nbrdf_weights=weights)
         reduced = reduce_table(table)
         t0 = time.perf_counter()
-        result = run_dettest(reduced, name=f"nbrdf:{name}")
+        result = compute_dettest(reduced, name=f"nbrdf:{name}")
         test_times.append(time.perf_counter() - t0)
         rows.append(nbrdf_row(name, result))
         if name in FIG1_MATERIALS:
@@ -131,7 +131,7 @@ def value_rows(preset_name: str, level: float) -> list[dict]:
     rho = sum(lobes.values())
     mask = np.broadcast_to(both_above_horizon(th3, td3, pd3)[..., None], rho.shape).copy()
     z = np.random.default_rng(preset.seed).standard_normal(rho.shape)
-    result = run_dettest(reduce_table(_table(rho * np.exp(level * z - 0.5 * level**2), mask)))
+    result = compute_dettest(reduce_table(_table(rho * np.exp(level * z - 0.5 * level**2), mask)))
 
     mean_spec = reduce_table(_table(lobes["specular"], mask))
     mean_diff = reduce_table(_table(lobes["diffraction"], mask)).mean

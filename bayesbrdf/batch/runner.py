@@ -1,6 +1,6 @@
 """Running a batch on a local pool or a dask cluster, resumably (DESIGN §8, §10).
 
-:func:`run_batch` runs a list of :class:`~bayesbrdf.batch.tasks.Task` through an
+:func:`execute_batch` runs a list of :class:`~bayesbrdf.batch.tasks.Task` through an
 :class:`~bayesbrdf.batch.executors.Executor` and keeps its output folder consistent at every
 moment:
 
@@ -45,7 +45,7 @@ from bayesbrdf.batch.tasks import (
     _jsonable,
     _one_line,
     _rows_from_json,
-    run_task,
+    execute_task,
 )
 from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.core.errors import BadInput
@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     from bayesbrdf.batch.executors import Executor
 
 
-__all__ = ["ERROR_COLUMNS", "MAX_ATTEMPTS", "BatchResult", "read_summary", "run_batch"]
+__all__ = ["ERROR_COLUMNS", "MAX_ATTEMPTS", "BatchResult", "read_summary", "execute_batch"]
 
 #: Columns of ``errors.csv``.
 ERROR_COLUMNS = ("source", "model", "error")
@@ -65,7 +65,7 @@ _LOCK_FILE = ".batch.lock"
 
 @dataclass
 class BatchResult:
-    """What :func:`run_batch` did.
+    """What :func:`execute_batch` did.
 
     Attributes
     ----------
@@ -321,7 +321,7 @@ def _is_pool_crash(exc: BaseException) -> bool:
     return isinstance(exc, BrokenProcessPool)
 
 
-def run_batch(
+def execute_batch(
     tasks: Sequence[Task],
     out_dir: str | os.PathLike,
     executor: "Executor",
@@ -329,7 +329,7 @@ def run_batch(
     force: bool = False,
     progress: bool = False,
     settings: dict | None = None,
-    task_fn: Callable[[Task, str, str], TaskOutcome] = run_task,
+    task_fn: Callable[[Task, str, str], TaskOutcome] = execute_task,
 ) -> BatchResult:
     """Run ``tasks`` on ``executor``, writing runs, ``summary.csv``, ``errors.csv``, ``batch.json``.
 
@@ -349,7 +349,7 @@ def run_batch(
         What the manifest records as the batch's settings (the command line's options).
     task_fn : callable
         ``task_fn(task, out_path, token) -> TaskOutcome``, run in the workers (default
-        :func:`run_task`; another picklable function for tests).
+        :func:`execute_task`; another picklable function for tests).
 
     Returns
     -------

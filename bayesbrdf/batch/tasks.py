@@ -1,7 +1,7 @@
 """The tasks of a batch and the work of one task, in a worker (DESIGN §8, §10).
 
 A batch is a list of :class:`Task` (one source, one model, fit options with the task's own
-seed), made by :func:`make_tasks`. :func:`run_task` fits one (and with ``--wavelength`` runs
+seed), made by :func:`make_tasks`. :func:`execute_task` fits one (and with ``--wavelength`` runs
 the source's verdict), writes its ``NAME.nc`` (:func:`safe_name`) atomically with a ``batch``
 attribute holding the task's settings fingerprint and its summary rows
 (:data:`SUMMARY_COLUMNS`), and returns a :class:`TaskOutcome`.
@@ -42,7 +42,7 @@ __all__ = [
     "Task",
     "TaskOutcome",
     "make_tasks",
-    "run_task",
+    "execute_task",
     "safe_name",
     "summary_rows",
     "task_seed",
@@ -456,7 +456,7 @@ def _shares_folder(out_path: Path, token: str) -> bool:
         return False
 
 
-def run_task(task: Task, out_path: str, token: str) -> TaskOutcome:
+def execute_task(task: Task, out_path: str, token: str) -> TaskOutcome:
     """Open the source, fit, summarise and write the run (in a worker; never raises).
 
     Parameters

@@ -9,7 +9,7 @@ Commands that take a while say each stage on stderr (``bayesbrdf: loading ... ``
 elapsed seconds) unless ``--quiet``; progress bars are drawn only on a terminal.
 
 Each command lives in its own module ``bayesbrdf.cli.<name>`` with ``HELP``,
-``add_arguments(parser)`` and ``run(args) -> int``. Those modules import heavy libraries only
+``add_arguments(parser)`` and ``main(args) -> int``. Those modules import heavy libraries only
 inside ``run``, so ``bayesbrdf --help`` stays fast.
 """
 
@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         mod = importlib.import_module(f"bayesbrdf.cli.{name}")
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP, parents=[common])
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.main)
     return parser
 
 

@@ -2,10 +2,10 @@
 
 Everything is checked before ``DIR`` is created: the models and fit options, the sources (each
 must match something), the scheduler (reached with a short timeout). Then
-:func:`bayesbrdf.batch.runner.run_batch` fits every (source, model) pair that has no complete run in
-``DIR`` yet. Exit 0 when every task is done, 1 when some failed (the last line says how many
-and points to ``errors.csv``), 2 for bad input (nothing written), 130 when interrupted
-(SIGINT or SIGTERM; the finished runs stay).
+:func:`bayesbrdf.batch.runner.execute_batch` fits every (source, model) pair that has no
+complete run in ``DIR`` yet. Exit 0 when every task is done, 1 when some failed (the last line
+says how many and points to ``errors.csv``), 2 for bad input (nothing written), 130 when
+interrupted (SIGINT or SIGTERM; the finished runs stay).
 """
 
 import argparse
@@ -22,7 +22,7 @@ from bayesbrdf.cli.fit import add_fit_options, fit_options_from_args
 from bayesbrdf.cli.output import emit, show_bar
 from bayesbrdf.core.errors import BadInput
 
-__all__ = ["DEFAULT_MODEL", "HELP", "add_arguments", "run"]
+__all__ = ["DEFAULT_MODEL", "HELP", "add_arguments", "main"]
 
 HELP = "fit many sources × models on a local pool or a dask cluster (runs + summary.csv)"
 #: The model when no ``--model`` is given: the derivative test decides on diffraction.
@@ -143,10 +143,10 @@ def _sigterm_interrupts():
         signal.signal(signal.SIGTERM, previous)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Check everything, create DIR, run the batch, report; return the exit code."""
     from bayesbrdf.batch.executors import make_executor
-    from bayesbrdf.batch.runner import run_batch
+    from bayesbrdf.batch.runner import execute_batch
     from bayesbrdf.batch.sources import expand_sources
     from bayesbrdf.batch.tasks import make_tasks
     from bayesbrdf.fitting import check_options
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         executor = make_executor(args.jobs, args.scheduler, len(tasks))
         with executor:
             out.mkdir(exist_ok=True)
-            result = run_batch(
+            result = execute_batch(
                 tasks, out, executor, force=args.force, progress=progress, settings=settings
             )
     failed = [t for t in tasks if t.name in set(result.failed)]

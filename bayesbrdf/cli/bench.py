@@ -24,7 +24,7 @@ __all__ = [
     "add_arguments",
     "likelihood_text",
     "peers_text",
-    "run",
+    "main",
 ]
 
 HELP = (
@@ -203,7 +203,7 @@ def _write_json(out: str | None, name: str, result: dict) -> None:
         tmp.write_text(json.dumps(to_jsonable(result), indent=2, allow_nan=False) + "\n")
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Run the chosen benchmark and print its figures."""
     from bayesbrdf.evaluation.plan import set_num_threads
 

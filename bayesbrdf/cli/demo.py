@@ -13,7 +13,7 @@ from bayesbrdf.cli.output import emit, to_jsonable
 from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.core.errors import BadInput
 
-__all__ = ["HELP", "add_arguments", "run"]
+__all__ = ["HELP", "add_arguments", "main"]
 
 HELP = "run the whole pipeline on a synthetic material and write everything into a folder"
 
@@ -45,7 +45,7 @@ def _write_text(path: Path, text: str) -> None:
         tmp.write_text(text)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Synthesise, test, fit, summarise and plot."""
     from bayesbrdf.cli.fit import format_summary
     from bayesbrdf.fitting import FitOptions, fit_table, run_summary, with_quick

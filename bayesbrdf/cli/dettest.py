@@ -15,13 +15,13 @@ from bayesbrdf.core.table import CHANNELS
 from bayesbrdf.dettest.derivatives import (
     DEFAULT_MIN_DISCRIMINABILITY,
     DEFAULT_THRESHOLD,
-    PRIORS,
     DetTest,
     check_settings,
-    run_dettest,
+    compute_dettest,
 )
+from bayesbrdf.dettest.priors import PRIORS
 
-__all__ = ["HELP", "add_arguments", "dettest_text", "run"]
+__all__ = ["HELP", "add_arguments", "dettest_text", "main"]
 
 HELP = "derivative test: where diffraction shapes the BRDF (per-cell N, Δ and prior)"
 
@@ -100,7 +100,7 @@ def dettest_text(result: DetTest) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Run the test on every source, then write ``--map`` / ``--plot`` and print."""
     from bayesbrdf.reduction import reduce_table
 
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         table = open_source_from_args(spec, args)
         _refuse_empty_channels(spec, table)
         results.append(
-            run_dettest(
+            compute_dettest(
                 reduce_table(table),
                 threshold=args.threshold,
                 prior=args.prior,

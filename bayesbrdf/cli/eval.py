@@ -28,7 +28,7 @@ from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.physics.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
 
-__all__ = ["DIRECTION_COLUMNS", "HELP", "add_arguments", "read_directions", "run"]
+__all__ = ["DIRECTION_COLUMNS", "HELP", "add_arguments", "read_directions", "main"]
 
 HELP = "evaluate a model with given parameters at (theta_i, phi_i, theta_o, phi_o) directions"
 
@@ -173,7 +173,7 @@ def _unit(theta, phi) -> np.ndarray:
     return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Evaluate and print or write the rows."""
     from bayesbrdf.io.synthetic import check_parameter_values, read_params_file, spec_from_truth
     from bayesbrdf.physics.lobes import evaluate_directions

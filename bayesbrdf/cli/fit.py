@@ -19,7 +19,7 @@ __all__ = [
     "check_out",
     "fit_options_from_args",
     "format_summary",
-    "run",
+    "main",
 ]
 
 HELP = "sample the posterior of a model for one source and save it as a NetCDF run"
@@ -204,7 +204,7 @@ def check_out(path: str, *, backend: str | None = None, option: str = "--out"):
     return out
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Check everything, load, fit, write the run atomically, print the summary."""
     from dataclasses import replace
 

@@ -9,7 +9,7 @@ from bayesbrdf.cli.output import emit
 from bayesbrdf.core.table import CHANNELS, BRDFTable
 from bayesbrdf.reduction import reduce_table
 
-__all__ = ["HELP", "add_arguments", "info_payload", "run"]
+__all__ = ["HELP", "add_arguments", "info_payload", "main"]
 
 HELP = "shape, valid fraction, value range and mirror-bin noise per channel of a BRDF source"
 
@@ -99,7 +99,7 @@ def info_text(payload: dict) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Open the source and print its summary."""
     table = open_source_from_args(args.source, args)
     payload = info_payload(args.source, table)

@@ -17,7 +17,7 @@ from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.cli.output import emit
 from bayesbrdf.core.errors import BadInput
 
-__all__ = ["HELP", "add_arguments", "parse_light", "render_text", "run"]
+__all__ = ["HELP", "add_arguments", "parse_light", "render_text", "main"]
 
 HELP = "render lit spheres: measured beside the posterior-mean model (and its sd)"
 
@@ -132,7 +132,7 @@ def render_text(s: dict) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Check everything, render, write the PNG atomically, print the summary."""
     from bayesbrdf.core.atomic import atomic_path
     from bayesbrdf.evaluation.render import check_lights, render_spheres

@@ -4,7 +4,7 @@ import argparse
 
 from bayesbrdf.cli.output import emit
 
-__all__ = ["HELP", "add_arguments", "run"]
+__all__ = ["HELP", "add_arguments", "main"]
 
 HELP = "print the posterior summary of a saved run (RUN.nc)"
 
@@ -14,7 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", metavar="RUN.nc", help="a run written by 'bayesbrdf fit'")
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Read the run, summarise it (LOO recomputed in blocks: a 44 MB run peaks at ~0.35 GB)."""
     from bayesbrdf.cli.fit import format_summary
     from bayesbrdf.cli.output import stage_printer

@@ -20,7 +20,7 @@ from bayesbrdf.cli.output import emit
 from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.core.errors import BadInput
 
-__all__ = ["HELP", "add_arguments", "run", "truth_path_for"]
+__all__ = ["HELP", "add_arguments", "main", "truth_path_for"]
 
 HELP = "write a synthetic MERL .binary file (a preset or a truth file) and its F.truth.json"
 
@@ -58,7 +58,7 @@ def _first(*values):
     return next((v for v in values if v is not None), None)
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Synthesise, then write both files atomically."""
     from bayesbrdf.io.merl import write_merl
     from bayesbrdf.io.synthetic import preset_truth, read_params_file, table_from_truth

@@ -22,7 +22,7 @@ from bayesbrdf.cli.fit import add_fit_options, fit_options_from_args
 from bayesbrdf.cli.output import emit
 from bayesbrdf.core.errors import BadInput
 
-__all__ = ["HELP", "add_arguments", "format_wavelength", "run"]
+__all__ = ["HELP", "add_arguments", "format_wavelength", "main"]
 
 HELP = "is the wavelength dependence of the diffraction lobe consistent across R, G, B?"
 
@@ -49,7 +49,7 @@ def _check_plot(path: str | None) -> None:
         raise BadInput(f"--plot {path} is a directory; give a file name such as fig.png")
 
 
-def run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Fit the three hypotheses, decide, print (and plot)."""
     from bayesbrdf.cli.output import stage_printer
     from bayesbrdf.fitting import check_options, stage

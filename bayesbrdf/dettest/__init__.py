@@ -2,10 +2,10 @@
 
 It compares the log-derivatives of a reduced BRDF along the frequency direction with those a
 pure microfacet lobe would have, and turns the difference into per-cell prior probabilities of
-diffraction dominance. :func:`~bayesbrdf.dettest.derivatives.run_dettest` is the entry point;
+diffraction dominance. :func:`~bayesbrdf.dettest.derivatives.compute_dettest` is the entry point;
 :func:`bayesbrdf.derivative_test` calls it on a source.
 """
 
-from bayesbrdf.dettest.derivatives import DetTest, n_diffraction_cells, run_dettest
+from bayesbrdf.dettest.derivatives import DetTest, compute_dettest, n_diffraction_cells
 
-__all__ = ["DetTest", "n_diffraction_cells", "run_dettest"]
+__all__ = ["DetTest", "n_diffraction_cells", "compute_dettest"]

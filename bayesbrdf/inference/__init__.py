@@ -23,7 +23,7 @@ from bayesbrdf.inference.results import (
     summarize,
     write_run,
 )
-from bayesbrdf.inference.sampling import SamplingResult, run_ensembles
+from bayesbrdf.inference.sampling import SamplingResult, sample_ensembles
 
 __all__ = [
     "Prior",
@@ -39,7 +39,7 @@ __all__ = [
     "nested_rhat_params",
     "pointwise_elpd",
     "read_run",
-    "run_ensembles",
+    "sample_ensembles",
     "run_info",
     "summarize",
     "write_run",

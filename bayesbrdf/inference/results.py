@@ -189,7 +189,7 @@ def build_run(
     Parameters
     ----------
     result : SamplingResult
-        From :func:`bayesbrdf.inference.sampling.run_ensembles`.
+        From :func:`bayesbrdf.inference.sampling.sample_ensembles`.
     names : sequence of str
         The P parameter names, in the order of the last axis of ``result.chains``.
     to_natural : callable

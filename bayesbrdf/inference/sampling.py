@@ -81,7 +81,7 @@ __all__ = [
     "DEFAULT_PILOT",
     "MOVES",
     "SamplingResult",
-    "run_ensembles",
+    "sample_ensembles",
 ]
 
 #: Steps between convergence checks.
@@ -93,7 +93,7 @@ _BACKEND_FORMAT = 1
 
 @dataclass
 class SamplingResult:
-    """What :func:`run_ensembles` returns.
+    """What :func:`sample_ensembles` returns.
 
     Attributes
     ----------
@@ -419,7 +419,7 @@ def _check(
     return _Check(n, burn, thin, tau, kept, kept_lp, diag, enough and diag["converged"])
 
 
-def run_ensembles(
+def sample_ensembles(
     log_prob: Callable[[np.ndarray], np.ndarray],
     starts: np.ndarray,
     *,

@@ -253,7 +253,8 @@ def plot_prior_curves(n_s=(0.02, 0.1, 0.3), *, sigma=(0.02, 0.05, 0.1), fig=None
     --------
     >>> fig = bb.plots.plot_prior_curves((0.1, 0.3), sigma=(0.05,))  # doctest: +SKIP
     """
-    from bayesbrdf.dettest.derivatives import DEFAULT_THRESHOLD, ratio_prior, threshold_prior
+    from bayesbrdf.dettest.derivatives import DEFAULT_THRESHOLD
+    from bayesbrdf.dettest.priors import ratio_prior, threshold_prior
 
     n_s, sigma = list(n_s), list(sigma)
     if not n_s or not sigma:

@@ -23,7 +23,8 @@ from typing import cast
 import numpy as np
 
 from bayesbrdf.core.errors import BadInput
-from bayesbrdf.dettest.derivatives import DetTest, ratio_prior
+from bayesbrdf.dettest.derivatives import DetTest
+from bayesbrdf.dettest.priors import ratio_prior
 from bayesbrdf.evaluation.plan import Plan, ReducedScene
 from bayesbrdf.inference.priors import PriorSet
 from bayesbrdf.reduction import Reduced

@@ -347,7 +347,7 @@ def test_local_pool_workers_are_single_threaded():
 
 
 def crashing_task(task, out_path, token):
-    """Stand-in for run_task: 'synthetic:sharp' kills its worker, the others succeed at once."""
+    """Stand-in for execute_task: 'synthetic:sharp' kills its worker, the others succeed at once."""
     if task.source == "synthetic:sharp":
         time.sleep(0.5)
         os._exit(3)
@@ -359,7 +359,7 @@ def crashing_task(task, out_path, token):
 def test_dead_worker_fails_only_its_task(tmp_path):
     tasks = batch_mod.make_tasks(GOOD, [ModelSpec.parse("lambert+ggx")], FitOptions())
     with LocalPool(2) as pool:
-        result = runner.run_batch(tasks, tmp_path, pool, task_fn=crashing_task)
+        result = runner.execute_batch(tasks, tmp_path, pool, task_fn=crashing_task)
     names = {t.source: t.name for t in tasks}
     assert result.failed == [names["synthetic:sharp"]]
     assert sorted(result.done) == sorted(names[s] for s in GOOD if s != "synthetic:sharp")
@@ -384,7 +384,7 @@ VERDICT = {
 
 
 def stub_task(task, out_path, token):
-    """Stand-in for run_task: fixed rows for fits, a fixed verdict for wavelength tasks."""
+    """Stand-in for execute_task: fixed rows for fits, a fixed verdict for wavelength tasks."""
     if task.kind == "wavelength":
         facts = {"wavelength": batch_mod.wavelength_columns(VERDICT)}
         doc = {"batch": batch_mod._batch_attr(task, [], facts, 0.0), "summary": VERDICT}
@@ -408,7 +408,7 @@ def test_wavelength_verdict_columns_and_resume(tmp_path):
     ]
     assert tasks[1].seed != tasks[0].seed
     pool = LocalPool(1)
-    result = runner.run_batch(tasks, tmp_path, pool, task_fn=stub_task)
+    result = runner.execute_batch(tasks, tmp_path, pool, task_fn=stub_task)
     assert len(result.done) == 4
     rows = read_csv(tmp_path / "summary.csv")
     assert list(rows[0]) == [*batch_mod.SUMMARY_COLUMNS, *batch_mod.WAVELENGTH_COLUMNS]
@@ -421,14 +421,14 @@ def test_wavelength_verdict_columns_and_resume(tmp_path):
     # fit "runs" are not readable runs, so those are redone)
     first = (tmp_path / tasks[1].filename).stat().st_mtime_ns
     with pool:
-        again = runner.run_batch(tasks[:2], tmp_path, pool, task_fn=stub_task)
+        again = runner.execute_batch(tasks[:2], tmp_path, pool, task_fn=stub_task)
     assert again.skipped == [tasks[1].name]
     assert (tmp_path / tasks[1].filename).stat().st_mtime_ns == first
     assert read_csv(tmp_path / "summary.csv")[0]["wavelength_verdict"] == "consistent"
 
 
 def remote_task(task, out_path, token):
-    """Stand-in for run_task on a worker without the batch folder: the bytes come back."""
+    """Stand-in for execute_task on a worker without the batch folder: the bytes come back."""
     seen = batch_mod._shares_folder(Path(out_path), token)
     wrong = batch_mod._shares_folder(Path(out_path), token + "x")
     payload = f"{task.name} {seen} {wrong}".encode()
@@ -438,7 +438,7 @@ def remote_task(task, out_path, token):
 def test_results_come_back_when_workers_do_not_share_the_folder(tmp_path):
     tasks = batch_mod.make_tasks(GOOD[:1], [ModelSpec.parse("lambert+ggx")], FitOptions())
     with LocalPool(1) as pool:
-        result = runner.run_batch(tasks, tmp_path, pool, task_fn=remote_task)
+        result = runner.execute_batch(tasks, tmp_path, pool, task_fn=remote_task)
     assert result.done == [tasks[0].name]
     # the client wrote what the worker sent; the token told the worker it shares the folder
     assert (tmp_path / tasks[0].filename).read_bytes() == f"{tasks[0].name} True False".encode()

@@ -16,6 +16,7 @@ import pytest
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.core.table import BRDFTable
 from bayesbrdf.dettest import derivatives as dt
+from bayesbrdf.dettest import priors, specular, stencil
 from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
 from bayesbrdf.physics.lobes import evaluate_components
 from bayesbrdf.physics.model import ModelSpec
@@ -120,8 +121,8 @@ def test_auc_helper_against_pairs():
 def test_n_is_unchanged_by_scaling_rho(metal):
     rho = metal["lambert"] + metal["specular"] + metal["diffraction"]
     # eps far below every value: y = log(mean) to rounding, so scaling only shifts y.
-    a = dt.run_dettest(reduce_table(table(rho), eps=1e-300))
-    b = dt.run_dettest(reduce_table(table(37.5 * rho), eps=1e-300))
+    a = dt.compute_dettest(reduce_table(table(rho), eps=1e-300))
+    b = dt.compute_dettest(reduce_table(table(37.5 * rho), eps=1e-300))
     assert a.valid.sum() > 10000
     np.testing.assert_array_equal(a.valid, b.valid)
     np.testing.assert_allclose(b.N, a.N, rtol=0, atol=1e-9)
@@ -133,7 +134,7 @@ def test_function_of_f_alone_gives_n_near_zero():
     x = 2.0 * np.sin(TH)[:, None] * np.cos(TD)[None, :]
     f = x[..., None] / WAVELENGTHS
     rho = 3.0 * (1.0 + (2.0 * f) ** 2) ** (-1.75)
-    r = dt.run_dettest(reduce_table(table(rho[:, :, None, :]), eps=1e-300))
+    r = dt.compute_dettest(reduce_table(table(rho[:, :, None, :]), eps=1e-300))
     away = interior(r.valid)
     assert away.sum() > 10000
     n = np.abs(r.N[away])
@@ -144,7 +145,7 @@ def test_function_of_f_alone_gives_n_near_zero():
 def test_function_of_theta_h_alone_gives_n_equal_delta():
     rho = 0.02 + np.exp(-(np.tan(TH) ** 2) / 0.05) / np.cos(TH) ** 4  # decreasing in θh
     rho = np.broadcast_to(rho[:, None, None, None], SHAPE)
-    r = dt.run_dettest(reduce_table(table(rho), eps=1e-300))
+    r = dt.compute_dettest(reduce_table(table(rho), eps=1e-300))
     away = interior(r.valid)
     assert away.sum() > 10000
     delta = np.broadcast_to(r.delta[..., None], r.N.shape)
@@ -162,7 +163,7 @@ def test_delta_is_the_sine_of_the_angle_between_theta_h_and_grad_f():
     e_h = np.array([1.0, 0.0])
     cross = np.abs(e_h[0] * grad_f[..., 1] - e_h[1] * grad_f[..., 0])
     expected = cross / np.linalg.norm(grad_f, axis=-1)
-    np.testing.assert_allclose(dt.discriminability(TH, TD), expected, atol=1e-12)
+    np.testing.assert_allclose(stencil.discriminability(TH, TD), expected, atol=1e-12)
 
 
 def test_n_matches_the_analytic_gradient():
@@ -175,7 +176,7 @@ def test_n_matches_the_analytic_gradient():
     t_h, t_d = np.sin(th) * np.sin(td), np.cos(th) * np.cos(td)
     exact = (g_h * t_h + g_d * t_d) / (np.hypot(g_h, g_d) * np.hypot(t_h, t_d))
     rho = np.broadcast_to(np.exp(log_rho)[:, :, None, None], SHAPE)
-    r = dt.run_dettest(reduce_table(table(rho), eps=1e-300))
+    r = dt.compute_dettest(reduce_table(table(rho), eps=1e-300))
     away = interior(r.valid)
     err = np.abs(r.N - exact[..., None])[away]
     assert away.sum() > 10000
@@ -190,7 +191,7 @@ def test_stencil_is_exact_for_quadratics_in_u_and_theta_d_even_next_to_masks():
     usable = np.ones((90, 90, 3), dtype=bool)
     usable[40, 30] = usable[10:12, 50] = False  # holes force one-sided stencils
     usable[:, 85:] = False
-    s = dt.build_stencil(TH, TD, usable)
+    s = stencil.build_stencil(TH, TD, usable)
     g_h, g_d = s.gradient(y)
     exact_h = (4.0 * uu - 0.5) / (math.pi * uu)  # dy/du / (π u)
     exact_d = 0.6 * dd + 1.0
@@ -204,7 +205,7 @@ def test_stencil_is_exact_for_quadratics_in_u_and_theta_d_even_next_to_masks():
 def test_stencil_applies_to_batches_and_reproduces_the_data_n(metal):
     rho = metal["lambert"] + metal["specular"] + metal["diffraction"]
     red = reduce_table(table(noisy(rho, 0.01, 3)))
-    r = dt.run_dettest(red)
+    r = dt.compute_dettest(red)
     y = np.where(red.valid, red.y, 0.0)
     batch = r.stencil(np.stack([y, y + 2.0, 3.0 * y]))
     assert batch.shape == (3, 90, 90, 3)
@@ -225,7 +226,7 @@ def test_ggx_phi_means_match_the_physics_module():
     bins = ABOVE[ih, jd].copy()
     bins[1, ::7] = False  # a cell with missing bins
     alphas = (0.003, 0.08, 0.5)
-    got = dt._ggx_phi_mean(TH[ih], TD[jd], PD, bins, alphas)
+    got = specular._ggx_phi_mean(TH[ih], TD[jd], PD, bins, alphas)
     for k, alpha in enumerate(alphas):
         a = np.cos(TH[ih])[:, None] * np.cos(TD[jd])[:, None]
         b = np.sin(TH[ih])[:, None] * np.sin(TD[jd])[:, None] * np.cos(PD)
@@ -244,7 +245,7 @@ def test_reference_fit_recovers_the_generating_lobes(metal, missing):
     if missing:  # 5 % of the bins unmeasured: the exact per-cell means must be used
         mask &= np.random.default_rng(5).random(SHAPE) > 0.05
     red = reduce_table(table(rho, mask))
-    r = dt.run_dettest(red)
+    r = dt.compute_dettest(red)
     fit = r.reference
     # α is well determined; F0 and ks trade off against the gridded (β, c) of the f-only term
     # at large θd, which is why they are not checked.
@@ -269,16 +270,16 @@ def test_ratio_prior_is_the_normal_likelihood_ratio():
 
     expected = pdf(n, 0.0, sigma) / (pdf(n, 0.0, sigma) + pdf(n, n_s, sigma))
     expected = np.clip(expected, 1e-3, 1 - 1e-3)
-    np.testing.assert_allclose(dt.ratio_prior(n, n_s, sigma), expected, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(priors.ratio_prior(n, n_s, sigma), expected, rtol=1e-9, atol=1e-12)
     # π = ½ where N_S = 0 and on the boundary N = N_S / 2; clipped; no warnings at σ = 0.
-    assert np.all(dt.ratio_prior(n, 0.0, sigma) == 0.5)
-    np.testing.assert_allclose(dt.ratio_prior(n_s / 2, n_s, sigma), 0.5)
-    extreme = dt.ratio_prior(np.array([0.0, 1.0]), 1.0, 0.0, pi_min=1e-3)
+    assert np.all(priors.ratio_prior(n, 0.0, sigma) == 0.5)
+    np.testing.assert_allclose(priors.ratio_prior(n_s / 2, n_s, sigma), 0.5)
+    extreme = priors.ratio_prior(np.array([0.0, 1.0]), 1.0, 0.0, pi_min=1e-3)
     np.testing.assert_array_equal(extreme, [1 - 1e-3, 1e-3])
 
 
 def test_threshold_prior_is_the_hard_rule():
-    pi = dt.threshold_prior(np.array([-0.02, -0.005, 0.0, 0.009, 0.5]), 0.01, pi_min=0.01)
+    pi = priors.threshold_prior(np.array([-0.02, -0.005, 0.0, 0.009, 0.5]), 0.01, pi_min=0.01)
     np.testing.assert_array_equal(pi, [0.01, 0.99, 0.99, 0.99, 0.01])
 
 
@@ -297,7 +298,7 @@ def test_prior_separates_diffraction_shaped_cells(
 ):
     lobes = metal if params is METAL_DIFFRACTION else weak
     rho = lobes["lambert"] + lobes["specular"] + lobes["diffraction"]
-    r = dt.run_dettest(reduce_table(table(noisy(rho, level, seed=11))))
+    r = dt.compute_dettest(reduce_table(table(noisy(rho, level, seed=11))))
     n_model = r.stencil(reduce_table(table(rho)).y)
     n_spec = r.stencil(reduce_table(table(lobes["specular"])).y)
     truth = np.abs(n_model) < np.abs(n_spec) / 2
@@ -321,9 +322,9 @@ def test_prior_separates_diffraction_shaped_cells(
 
 
 def test_auto_includes_diffraction_only_with_a_diffraction_lobe(metal):
-    with_lobe = dt.run_dettest(reduce_table(table(noisy(sum(metal.values()), 0.02, 101))))
+    with_lobe = dt.compute_dettest(reduce_table(table(noisy(sum(metal.values()), 0.02, 101))))
     no = components("lambert+ggx", METAL_NO_DIFFRACTION)
-    without = dt.run_dettest(reduce_table(table(noisy(sum(no.values()), 0.01, 103))))
+    without = dt.compute_dettest(reduce_table(table(noisy(sum(no.values()), 0.01, 103))))
     assert dt.n_diffraction_cells(with_lobe) >= 200 and dt.auto_includes_diffraction(with_lobe)
     assert dt.n_diffraction_cells(without) < 200
     assert not dt.auto_includes_diffraction(without)
@@ -340,7 +341,7 @@ def test_sigma_n_shrinks_with_the_noise_and_matches_the_scatter(metal):
     clean = reduce_table(table(rho))
     medians = []
     for level in (0.03, 0.01, 0.003):
-        r = dt.run_dettest(reduce_table(table(noisy(rho, level, seed=7))))
+        r = dt.compute_dettest(reduce_table(table(noisy(rho, level, seed=7))))
         sel = r.valid & (r.sigma_N < 0.05)
         medians.append(np.median(r.sigma_N[r.valid]))
         # The scatter of N around the noiseless N is what σ_N says (linear regime).
@@ -353,7 +354,7 @@ def test_sigma_n_shrinks_with_the_noise_and_matches_the_scatter(metal):
 def test_pure_noise_keeps_the_prior_near_one_half():
     rho = noisy(np.full(SHAPE, 0.2), 0.05, seed=3)
     red = reduce_table(table(rho))
-    r = dt.run_dettest(red)
+    r = dt.compute_dettest(red)
     tested = red.valid
     assert abs(r.prior[tested].mean() - 0.5) < 0.05
     assert (r.prior[tested] > 0.9).mean() < 0.02
@@ -377,14 +378,14 @@ def test_theta_h_zero_row_lower_convention():
     mask = np.broadcast_to(above[..., None], SHAPE)
     red = reduce_table(table(noisy(sum(lobes.values()), 0.01, 2), mask, "lower"))
     assert red.theta_h[0] == 0.0
-    r = dt.run_dettest(red)
+    r = dt.compute_dettest(red)
     _assert_finite(r)
     assert not r.valid[0].any() and r.valid[1:].any()
 
 
 def test_theta_d_cut_and_partial_cells(metal):
     red = reduce_table(table(sum(metal.values())), theta_d_cut_deg=60.0)
-    r = dt.run_dettest(red)
+    r = dt.compute_dettest(red)
     _assert_finite(r)
     deg = np.degrees(TD)
     assert not r.valid[:, deg >= 60.0].any()
@@ -397,7 +398,7 @@ def test_theta_d_cut_and_partial_cells(metal):
 def test_all_masked_channel_and_empty_results(metal):
     mask = np.broadcast_to(ABOVE[..., None], SHAPE).copy()
     mask[..., 1] = False
-    r = dt.run_dettest(reduce_table(table(sum(metal.values()), mask)))
+    r = dt.compute_dettest(reduce_table(table(sum(metal.values()), mask)))
     _assert_finite(r)
     assert not r.valid[..., 1].any() and r.valid[..., 0].any()
     j = r.to_json()
@@ -416,7 +417,7 @@ def test_all_masked_channel_and_empty_results(metal):
 
 @pytest.mark.parametrize("value", [0.3, 0.0])
 def test_flat_material_has_no_valid_cell(value):
-    r = dt.run_dettest(reduce_table(table(np.full(SHAPE, value))))
+    r = dt.compute_dettest(reduce_table(table(np.full(SHAPE, value))))
     _assert_finite(r)
     assert not r.valid.any()
     j = r.to_json()
@@ -435,14 +436,14 @@ def test_bad_settings_are_refused(metal):
         {"pi_min": 0.5},
     ):
         with pytest.raises(BadInput):
-            dt.run_dettest(red, **kwargs)
+            dt.compute_dettest(red, **kwargs)
 
 
 # ---- the result object -------------------------------------------------------------------------
 
 
 def test_fractions_json_and_map(metal, tmp_path):
-    r = dt.run_dettest(reduce_table(table(noisy(sum(metal.values()), 0.01, 4))), name="metal")
+    r = dt.compute_dettest(reduce_table(table(noisy(sum(metal.values()), 0.01, 4))), name="metal")
     j = r.to_json()
     for key in (
         "threshold",
@@ -490,11 +491,11 @@ def test_fractions_json_and_map(metal, tmp_path):
 
 def test_the_test_is_fast_after_reading(metal):
     red = reduce_table(table(noisy(sum(metal.values()), 0.01, 8)))
-    dt.run_dettest(red)  # builds the in-memory GGX tables
+    dt.compute_dettest(red)  # builds the in-memory GGX tables
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
-        dt.run_dettest(red)
+        dt.compute_dettest(red)
         times.append(time.perf_counter() - t0)
     # ~0.25 s on an idle machine; a generous bound that still catches a slow path.
     assert np.median(times) < 3.0

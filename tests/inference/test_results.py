@@ -24,7 +24,7 @@ from bayesbrdf.inference.results import (
     summarize,
     write_run,
 )
-from bayesbrdf.inference.sampling import SamplingResult, run_ensembles
+from bayesbrdf.inference.sampling import SamplingResult, sample_ensembles
 
 N_OBS = 30
 RNG = np.random.default_rng(2024)
@@ -292,7 +292,7 @@ def test_end_to_end_from_the_sampler(tmp_path):
     rng = np.random.default_rng(5)
     centres = np.column_stack([POST_MEAN + rng.normal(size=4) * POST_SD, np.log([0.05] * 4)])
     starts = centres[:, None, :] + 1e-3 * rng.normal(size=(4, 12, 2))
-    res = run_ensembles(log_prob, starts, seed=9, max_steps=2000, chunk=100, names=["mu", "s"])
+    res = sample_ensembles(log_prob, starts, seed=9, max_steps=2000, chunk=100, names=["mu", "s"])
     assert res.converged
 
     def to_natural(z):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bayesbrdf.core.errors import BadInput, WorkFailed
-from bayesbrdf.inference.sampling import BACKEND_MARKER, MOVES, run_ensembles
+from bayesbrdf.inference.sampling import BACKEND_MARKER, MOVES, sample_ensembles
 
 MEAN = np.array([1.0, -2.0])
 COV = np.array([[1.0, 1.6], [1.6, 4.0]])  # sd 1 and 2, correlation 0.8
@@ -28,7 +28,9 @@ def _starts(k=4, w=16, spread=3.0, seed=1):
 
 @pytest.fixture(scope="module")
 def converged_run():
-    return run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=100, names=["a", "b"])
+    return sample_ensembles(
+        gaussian, _starts(), seed=3, max_steps=3000, chunk=100, names=["a", "b"]
+    )
 
 
 def test_correlated_gaussian_is_recovered_and_converged(converged_run):
@@ -58,7 +60,7 @@ def test_correlated_gaussian_is_recovered_and_converged(converged_run):
 
 
 def test_tiny_max_steps_is_not_converged():
-    r = run_ensembles(gaussian, _starts(), seed=3, max_steps=30, chunk=100)
+    r = sample_ensembles(gaussian, _starts(), seed=3, max_steps=30, chunk=100)
     assert r.converged is False
     assert r.n_steps == 30
     assert r.chains.shape[1] >= 1
@@ -76,7 +78,7 @@ def test_unmixed_ensembles_are_never_called_converged():
     rng = np.random.default_rng(2)
     centres = np.array([[20.0, 20.0], [20.0, 20.0], [-20.0, -20.0], [-20.0, -20.0]])
     starts = centres[:, None, :] + 0.1 * rng.normal(size=(4, 16, 2))
-    r = run_ensembles(bimodal, starts, seed=0, max_steps=300, chunk=150)
+    r = sample_ensembles(bimodal, starts, seed=0, max_steps=300, chunk=150)
     assert r.converged is False
     assert r.n_steps == 300
     assert r.diagnostics["max_nested_rhat"] > 2
@@ -86,9 +88,9 @@ def test_unmixed_ensembles_are_never_called_converged():
 
 
 def test_same_seed_gives_bitwise_identical_draws_and_another_seed_does_not():
-    a = run_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
-    b = run_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
-    c = run_ensembles(gaussian, _starts(k=2, w=8), seed=12, max_steps=120, chunk=50)
+    a = sample_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
+    b = sample_ensembles(gaussian, _starts(k=2, w=8), seed=11, max_steps=120, chunk=50)
+    c = sample_ensembles(gaussian, _starts(k=2, w=8), seed=12, max_steps=120, chunk=50)
     np.testing.assert_array_equal(a.chains, b.chains)
     np.testing.assert_array_equal(a.lp, b.lp)
     np.testing.assert_array_equal(a.acceptance, b.acceptance)
@@ -97,39 +99,41 @@ def test_same_seed_gives_bitwise_identical_draws_and_another_seed_does_not():
     # Each ensemble has its own random stream: two ensembles with equal starts still differ.
     twin = _starts(k=2, w=8)
     twin[1] = twin[0]
-    t = run_ensembles(gaussian, twin, seed=11, max_steps=20, chunk=20)
+    t = sample_ensembles(gaussian, twin, seed=11, max_steps=20, chunk=20)
     assert not np.array_equal(t.chains[:8], t.chains[8:])
 
 
 def test_numpy_global_random_state_is_neither_used_nor_changed():
     np.random.seed(0)
     before = np.random.get_state()[1].copy()
-    a = run_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
+    a = sample_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
     np.testing.assert_array_equal(np.random.get_state()[1], before)
     np.random.seed(99)
-    b = run_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
+    b = sample_ensembles(gaussian, _starts(k=2, w=8), seed=5, max_steps=40, chunk=40)
     np.testing.assert_array_equal(a.chains, b.chains)
 
 
 def test_resumed_run_is_bitwise_identical_to_an_uninterrupted_one(tmp_path):
     starts = _starts(k=2, w=8)
     settings = dict(seed=21, chunk=40, min_ess=1e9)  # never converges: both run to the cap
-    full = run_ensembles(gaussian, starts, max_steps=150, **settings)
+    full = sample_ensembles(gaussian, starts, max_steps=150, **settings)
     path = tmp_path / "run.h5"
-    first = run_ensembles(gaussian, starts, max_steps=70, backend=path, **settings)
+    first = sample_ensembles(gaussian, starts, max_steps=70, backend=path, **settings)
     assert first.n_steps == 70 and first.converged is False
     with h5py.File(path, "r") as f:
         assert f.attrs[BACKEND_MARKER] == 1
         assert sorted(f) == ["ensemble_0", "ensemble_1"]
         assert f["ensemble_0"].attrs["iteration"] == 70
-    resumed = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
+    resumed = sample_ensembles(
+        gaussian, starts, max_steps=150, backend=path, resume=True, **settings
+    )
     assert resumed.n_steps == full.n_steps == 150
     assert (resumed.burn, resumed.thin) == (full.burn, full.thin)
     np.testing.assert_array_equal(resumed.chains, full.chains)
     np.testing.assert_array_equal(resumed.lp, full.lp)
     np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
     # Resuming a finished run to the same cap adds nothing and gives the same answer.
-    again = run_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
+    again = sample_ensembles(gaussian, starts, max_steps=150, backend=path, resume=True, **settings)
     np.testing.assert_array_equal(again.chains, full.chains)
 
 
@@ -137,7 +141,7 @@ def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path, capsys)
     """An exception in the middle of a chunk stops every ensemble there and loses nothing."""
     starts = _starts(k=2, w=8)
     settings = dict(seed=4, chunk=30, min_ess=1e9)
-    full = run_ensembles(gaussian, starts, max_steps=100, **settings)
+    full = sample_ensembles(gaussian, starts, max_steps=100, **settings)
 
     calls = {"n": 0}
 
@@ -149,12 +153,14 @@ def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path, capsys)
 
     path = tmp_path / "run.h5"
     with pytest.raises(RuntimeError, match="interrupted"):
-        run_ensembles(interrupted, starts, max_steps=100, backend=path, **settings)
+        sample_ensembles(interrupted, starts, max_steps=100, backend=path, **settings)
     assert capsys.readouterr().out == ""  # emcee's wrapper would print the walkers
     with h5py.File(path, "r") as f:
         steps = [int(f[g].attrs["iteration"]) for g in ("ensemble_0", "ensemble_1")]
     assert steps[0] == steps[1] and 60 < steps[0] < 90
-    resumed = run_ensembles(gaussian, starts, max_steps=100, backend=path, resume=True, **settings)
+    resumed = sample_ensembles(
+        gaussian, starts, max_steps=100, backend=path, resume=True, **settings
+    )
     np.testing.assert_array_equal(resumed.chains, full.chains)
     np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
 
@@ -172,7 +178,7 @@ def test_ensembles_share_each_call_and_keep_the_chains_they_have_alone():
         sizes.append(len(z))
         return gaussian(z)
 
-    run = run_ensembles(counted, starts, seed=9, max_steps=steps, chunk=steps, min_ess=1e9)
+    run = sample_ensembles(counted, starts, seed=9, max_steps=steps, chunk=steps, min_ess=1e9)
     # The starts are checked ensemble by ensemble; then one call for all initial states, and
     # one per half-step.
     assert sizes == [w] * k + [k * w] + [k * w // 2] * (2 * steps)
@@ -189,7 +195,7 @@ def test_backend_file_is_readable_by_stock_emcee(tmp_path):
     import emcee
 
     path = tmp_path / "run.h5"
-    r = run_ensembles(gaussian, _starts(k=2, w=8), seed=3, max_steps=50, chunk=20, backend=path)
+    r = sample_ensembles(gaussian, _starts(k=2, w=8), seed=3, max_steps=50, chunk=20, backend=path)
     stock = emcee.backends.HDFBackend(str(path), name="ensemble_1", read_only=True)
     assert stock.iteration == 50 and stock.shape == (8, 2)
     chain = stock.get_chain()  # (steps, walkers, P)
@@ -202,38 +208,40 @@ def test_backend_file_is_readable_by_stock_emcee(tmp_path):
 def test_resume_refuses_missing_foreign_and_mismatched_backends(tmp_path):
     starts = _starts(k=2, w=8)
     with pytest.raises(BadInput, match="does not exist"):
-        run_ensembles(
+        sample_ensembles(
             gaussian, starts, seed=1, max_steps=10, backend=tmp_path / "x.h5", resume=True
         )
     with pytest.raises(BadInput, match="needs a backend"):
-        run_ensembles(gaussian, starts, seed=1, max_steps=10, resume=True)
+        sample_ensembles(gaussian, starts, seed=1, max_steps=10, resume=True)
     foreign = tmp_path / "foreign.h5"
     with h5py.File(foreign, "w") as f:
         f.attrs["something"] = 1
     with pytest.raises(BadInput, match="not a bayesbrdf sampling backend"):
-        run_ensembles(gaussian, starts, seed=1, max_steps=10, backend=foreign, resume=True)
+        sample_ensembles(gaussian, starts, seed=1, max_steps=10, backend=foreign, resume=True)
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5 at all")
     with pytest.raises(BadInput, match="not a readable HDF5 file"):
-        run_ensembles(gaussian, starts, seed=1, max_steps=10, backend=junk, resume=True)
+        sample_ensembles(gaussian, starts, seed=1, max_steps=10, backend=junk, resume=True)
     path = tmp_path / "run.h5"
-    run_ensembles(gaussian, starts, seed=1, max_steps=10, chunk=10, backend=path)
+    sample_ensembles(gaussian, starts, seed=1, max_steps=10, chunk=10, backend=path)
     with pytest.raises(BadInput, match="seed = 1, this run has seed = 2"):
-        run_ensembles(gaussian, starts, seed=2, max_steps=20, backend=path, resume=True)
+        sample_ensembles(gaussian, starts, seed=2, max_steps=20, backend=path, resume=True)
     with pytest.raises(BadInput, match="n_walkers"):
-        run_ensembles(gaussian, _starts(k=2, w=10), seed=1, max_steps=20, backend=path, resume=True)
+        sample_ensembles(
+            gaussian, _starts(k=2, w=10), seed=1, max_steps=20, backend=path, resume=True
+        )
 
 
 def test_bad_starts_and_settings():
     starts = _starts(k=2, w=8)
     with pytest.raises(BadInput, match="at least 2 ensembles"):
-        run_ensembles(gaussian, starts[:1], seed=0, max_steps=10)
+        sample_ensembles(gaussian, starts[:1], seed=0, max_steps=10)
     with pytest.raises(BadInput, match="at least 2P = 4 walkers"):
-        run_ensembles(gaussian, starts[:, :3], seed=0, max_steps=10)
+        sample_ensembles(gaussian, starts[:, :3], seed=0, max_steps=10)
     with pytest.raises(BadInput, match="\\(ensembles, walkers, parameters\\)"):
-        run_ensembles(gaussian, starts[0], seed=0, max_steps=10)
+        sample_ensembles(gaussian, starts[0], seed=0, max_steps=10)
     with pytest.raises(BadInput, match="seed must be"):
-        run_ensembles(gaussian, starts, seed=-1, max_steps=10)
+        sample_ensembles(gaussian, starts, seed=-1, max_steps=10)
 
     def half_plane(z):
         return np.where(z[:, 0] > 0, gaussian(z), -np.inf)
@@ -242,10 +250,10 @@ def test_bad_starts_and_settings():
     outside[:, :, 0] = np.abs(outside[:, :, 0]) + 0.1
     outside[1, 3, 0] = -1.0
     with pytest.raises(BadInput, match="ensemble 1, walker 3 has log posterior -inf"):
-        run_ensembles(half_plane, outside, seed=0, max_steps=10)
+        sample_ensembles(half_plane, outside, seed=0, max_steps=10)
     collapsed = np.repeat(starts[:, :1], 8, axis=1)
     with pytest.raises(BadInput, match="not linearly independent"):
-        run_ensembles(gaussian, collapsed, seed=0, max_steps=10)
+        sample_ensembles(gaussian, collapsed, seed=0, max_steps=10)
 
 
 def test_nan_from_log_prob_stops_the_run():
@@ -254,33 +262,33 @@ def test_nan_from_log_prob_stops_the_run():
         return np.where(z[:, 0] > 4.0, np.nan, lp)
 
     with pytest.raises(WorkFailed, match="log_prob returned nan at .* it must be finite or -inf"):
-        run_ensembles(sometimes_nan, _starts(k=2, w=8), seed=0, max_steps=2000)
+        sample_ensembles(sometimes_nan, _starts(k=2, w=8), seed=0, max_steps=2000)
 
 
 def test_wrong_log_prob_shape_stops_the_run():
     with pytest.raises(WorkFailed, match="one value per row"):
-        run_ensembles(lambda z: gaussian(z)[:, None], _starts(k=2, w=8), seed=0, max_steps=5)
+        sample_ensembles(lambda z: gaussian(z)[:, None], _starts(k=2, w=8), seed=0, max_steps=5)
 
 
 def test_progress_bar_goes_to_stderr(capsys):
-    r = run_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10, progress=True)
+    r = sample_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10, progress=True)
     assert r.n_steps == 20
     captured = capsys.readouterr()
     assert captured.out == ""
     assert "20/20" in captured.err
-    run_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10)
+    sample_ensembles(gaussian, _starts(k=2, w=8), seed=0, max_steps=20, chunk=10)
     assert capsys.readouterr().err == ""
 
 
 def test_check_points_fall_on_multiples_of_chunk():
-    r = run_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=70)
+    r = sample_ensembles(gaussian, _starts(), seed=3, max_steps=3000, chunk=70)
     assert r.converged and r.n_steps % 70 == 0
     assert math.isfinite(r.wall_s) and r.wall_s > 0
 
 
 @pytest.mark.parametrize("max_steps", [1, 2, 3, 5])
 def test_very_short_runs_return_draws_and_are_not_converged(max_steps):
-    r = run_ensembles(gaussian, _starts(k=2, w=6), seed=1, max_steps=max_steps, chunk=3)
+    r = sample_ensembles(gaussian, _starts(k=2, w=6), seed=1, max_steps=max_steps, chunk=3)
     assert r.n_steps == max_steps and r.converged is False
     assert r.chains.shape[0] == 12 and r.chains.shape[1] >= 1
     assert 0 <= r.burn < max_steps
@@ -307,7 +315,7 @@ def _starts3(k=4, w=16, seed=1):
 def test_surrogate_moves_sample_the_exact_posterior(noise):
     """Exact whatever the surrogate: the noise form represents this target exactly, the plain
     quadratic cannot (s is not Gaussian); both must give the target's moments."""
-    r = run_ensembles(
+    r = sample_ensembles(
         gaussian_and_scale, _starts3(), seed=5, max_steps=1500, chunk=100, min_ess=4000,
         names=["a", "b", "s"], moves="surrogate", noise=noise,
     )  # fmt: skip
@@ -334,8 +342,8 @@ def test_surrogate_moves_sample_the_exact_posterior(noise):
 
 def test_surrogate_moves_need_far_fewer_steps_per_effective_sample():
     settings = dict(seed=5, max_steps=600, chunk=600, min_ess=1e9, names=["a", "b", "s"])
-    plain = run_ensembles(gaussian_and_scale, _starts3(), **settings)
-    fast = run_ensembles(
+    plain = sample_ensembles(gaussian_and_scale, _starts3(), **settings)
+    fast = sample_ensembles(
         gaussian_and_scale, _starts3(), moves="surrogate", noise=(2, 0.0), **settings
     )
     per_step = {}  # bulk ESS per step after burn-in (the burn-in and thinning differ)
@@ -349,11 +357,11 @@ def test_surrogate_moves_need_far_fewer_steps_per_effective_sample():
 def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
     starts = _starts3(k=2, w=8)
     settings = dict(seed=21, min_ess=1e9, moves="surrogate", pilot=30, noise=(2, 0.0))
-    full = run_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=40, **settings)
-    other_chunks = run_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=75, **settings)
+    full = sample_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=40, **settings)
+    other_chunks = sample_ensembles(gaussian_and_scale, starts, max_steps=150, chunk=75, **settings)
     np.testing.assert_array_equal(other_chunks.chains[:, -50:], full.chains[:, -50:])
     path = tmp_path / "run.h5"
-    first = run_ensembles(
+    first = sample_ensembles(
         gaussian_and_scale, starts, max_steps=70, chunk=40, backend=path, **settings
     )
     with h5py.File(path, "r") as f:
@@ -361,25 +369,25 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
         assert f["ensemble_0"].attrs["surrogate_fitted"] == 1
         assert f["ensemble_0"].attrs["surrogate_step"] == 60  # refitted at 2 x pilot
     assert first.n_steps == 70
-    resumed = run_ensembles(
+    resumed = sample_ensembles(
         gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True, **settings
     )
     np.testing.assert_array_equal(resumed.chains, full.chains)
     np.testing.assert_array_equal(resumed.lp, full.lp)
     with pytest.raises(BadInput, match="pilot = 30, this run has pilot = 40"):
-        run_ensembles(
+        sample_ensembles(
             gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
             **{**settings, "pilot": 40},
         )  # fmt: skip
     with pytest.raises(BadInput, match="moves = surrogate, this run has moves = de-stretch"):
-        run_ensembles(
+        sample_ensembles(
             gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True,
             seed=21, min_ess=1e9,
         )  # fmt: skip
 
 
 def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
-    r = run_ensembles(
+    r = sample_ensembles(
         gaussian_and_scale, _starts3(k=2, w=6), seed=1, max_steps=60, chunk=60, min_ess=1e9,
         moves="surrogate", pilot=4,
     )  # fmt: skip
@@ -389,8 +397,8 @@ def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
 
 def test_bad_move_settings():
     with pytest.raises(BadInput, match="unknown move set 'hmc'"):
-        run_ensembles(gaussian_and_scale, _starts3(), seed=0, max_steps=10, moves="hmc")
+        sample_ensembles(gaussian_and_scale, _starts3(), seed=0, max_steps=10, moves="hmc")
     with pytest.raises(BadInput, match="pilot must be >= 4 and below max_steps = 100, got 100"):
-        run_ensembles(
+        sample_ensembles(
             gaussian_and_scale, _starts3(), seed=0, max_steps=100, moves="surrogate", pilot=100
         )

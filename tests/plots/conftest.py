@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bayesbrdf.core.table import BRDFTable
-from bayesbrdf.dettest.derivatives import run_dettest
+from bayesbrdf.dettest.derivatives import compute_dettest
 from bayesbrdf.evaluation.render import Rendering
 from bayesbrdf.physics.geometry import bin_angles, both_above_horizon
 from bayesbrdf.prediction import Predictive
@@ -73,7 +73,7 @@ def _dettest(noise: float, empty_blue: bool, name: str):
     if empty_blue:
         mask[..., 2] = False  # an empty channel must still draw (all grey)
     red = reduce_table(BRDFTable(values=np.where(mask, rho, 0.0), mask=mask))
-    return run_dettest(red, name=name)
+    return compute_dettest(red, name=name)
 
 
 @pytest.fixture(scope="session")

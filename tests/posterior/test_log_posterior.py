@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bayesbrdf.dettest.derivatives import run_dettest
+from bayesbrdf.dettest.derivatives import compute_dettest
 from bayesbrdf.evaluation.plan import ReducedScene, compile_plan
 from bayesbrdf.inference.priors import default_priors
 from bayesbrdf.io.sources import open_source
@@ -20,7 +20,7 @@ from bayesbrdf.reduction import reduce_table
 def _setup():
     table = open_source("synthetic:metal-diffraction")
     reduced = reduce_table(table)
-    det = run_dettest(reduced)
+    det = compute_dettest(reduced)
     spec = ModelSpec.from_dict(table.provenance["truth"])
     scene = ReducedScene(reduced)
     plan = compile_plan(spec, scene, eps=reduced.eps)
@@ -47,7 +47,7 @@ def test_dominance_kernel_matches_numpy_and_the_dense_stencil():
     # The sparse stencil equals the derivative test's own stencil on the full grid.
     grid = np.zeros((5, 90, 90, 3))
     grid[:, scene.cells[:, 0], scene.cells[:, 1]] = np.log(rho + dom.eps)
-    from bayesbrdf.dettest.derivatives import ratio_prior
+    from bayesbrdf.dettest.priors import ratio_prior
 
     q_dense = ratio_prior(det.stencil(grid), det.N_S, det.sigma, pi_min=det.pi_min)
     np.testing.assert_allclose(dom.model_prior(rho), q_dense[:, dom.valid], rtol=1e-10, atol=1e-15)
