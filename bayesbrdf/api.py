@@ -15,6 +15,7 @@ Examples
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -211,6 +212,7 @@ def fit(
     *,
     options: FitOptions | None = None,
     quick: bool = False,
+    progress: Callable[[str], None] | None = None,
     **kwargs: Any,
 ) -> Run:
     """Sample the posterior of a model of one material.
@@ -227,6 +229,9 @@ def fit(
     quick : bool
         Start from the quick settings (:data:`bayesbrdf.fitting.QUICK`): a short but real
         run, for tests and demos; convergence is still reported honestly.
+    progress : callable, optional
+        Told each stage as it starts and ends (loading, derivative test, MAP, sampling, LOO),
+        e.g. ``print``; None (default) is silent.
     **kwargs
         Any :class:`FitOptions` field (``seed``, ``max_steps``, ``moves``, ...) or
         :class:`ModelSpec` option (``fresnel``, ``masking``, ``spectral``, ...).
@@ -266,7 +271,7 @@ def fit(
     if quick:
         opts = with_quick(opts)
     opts = replace(opts, **fit_opts)
-    return Run(fit_table(_table(source), spec, opts).run)
+    return Run(fit_table(_table(source), spec, opts, progress=progress).run)
 
 
 def read_run(path: str | os.PathLike) -> Run:
@@ -387,6 +392,7 @@ def wavelength_test(
     *,
     options: FitOptions | None = None,
     quick: bool = False,
+    progress: Callable[[str], None] | None = None,
     **kwargs: Any,
 ) -> WavelengthResult:
     """Is the wavelength dependence of S(f) consistent across R, G and B? (DESIGN §7).
@@ -405,6 +411,8 @@ def wavelength_test(
         Sampler settings for the three fits.
     quick : bool
         Start from the quick settings (:data:`bayesbrdf.fitting.QUICK`).
+    progress : callable, optional
+        Told each fit's stages, prefixed with its hypothesis; None (default) is silent.
     **kwargs
         :class:`FitOptions` fields or :class:`ModelSpec` options, as for :func:`fit`.
 
@@ -436,7 +444,7 @@ def wavelength_test(
     if quick:
         opts = with_quick(opts)
     opts = replace(opts, **fit_opts)
-    return _test(_table(source), _spec(model, **model_opts), opts)
+    return _test(_table(source), _spec(model, **model_opts), opts, progress=progress)
 
 
 def evaluate(

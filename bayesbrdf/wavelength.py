@@ -46,7 +46,7 @@ channel's parameters at a time.
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -138,14 +138,14 @@ def hypothesis_specs(base: ModelSpec) -> dict[str, ModelSpec]:
     if base.diffraction in ("rayleigh-rice", "auto"):
         raise BadInput(
             f"the wavelength test adds the diffraction effect itself; give the base model "
-            f"without {base.diffraction!r} (e.g. --model lambert+ggx)"
+            f"without {base.diffraction!r} (e.g. model='lambert+ggx')"
         )
     core = base.without(base.diffraction) if base.diffraction else base
     if not core.effects:
-        raise BadInput("the wavelength test needs a base model, e.g. --model lambert+ggx")
+        raise BadInput("the wavelength test needs a base model, e.g. model='lambert+ggx'")
     if base.free_wavelengths and parse_spectral(base.spectral)[0] != "effective":
         raise BadInput(
-            f"--free-wavelengths needs --spectral effective, not {base.spectral!r}: in bands "
+            f"free_wavelengths=True needs spectral='effective', not {base.spectral!r}: in bands "
             "mode the wavelengths are the band tables'"
         )
     out = {}
@@ -396,7 +396,7 @@ def nesting_warnings(
             out.append(
                 f"H_free nests {h} but its ELPD is lower by {-d:.0f}, more than its {extra} extra "
                 f"parameters + {factor:g} dse ({dse:.0f}) explain: its chains missed its mode or "
-                f"LOO is off, so the comparison is not reliable; fit longer (--max-steps) and "
+                f"LOO is off, so the comparison is not reliable; fit longer (raise max_steps) and "
                 f"check the Pareto k"
             )
     return out
@@ -685,6 +685,13 @@ def figure_data(fits: Mapping[str, FitOutput], verdict: str, name: str) -> Figur
 # ---- the test -----------------------------------------------------------------------------------
 
 
+def _prefixed(progress: Callable[[str], None] | None, h: str) -> Callable[[str], None] | None:
+    """``progress`` with the hypothesis before each line."""
+    if progress is None:
+        return None
+    return lambda message: progress(f"{h}: {message}")
+
+
 def _loo_json(res) -> dict:
     from bayesbrdf.inference.results import HIGH_K
 
@@ -727,6 +734,7 @@ def wavelength_test(
     options: FitOptions | None = None,
     *,
     name: str | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> WavelengthResult:
     """Fit H_λ, H_0 and H_free to one table, compare them by LOO and give the verdict.
 
@@ -740,6 +748,9 @@ def wavelength_test(
         Sampling settings, the same for the three fits (default ``FitOptions()``).
     name : str, optional
         Source name for the summary (default ``table.name``).
+    progress : callable, optional
+        Told the stages of each fit, prefixed with its hypothesis
+        (:func:`bayesbrdf.fitting.fit_table`).
 
     Returns
     -------
@@ -767,7 +778,9 @@ def wavelength_test(
     for h in HYPOTHESES:
         starts = [map_parameters(maps[g], specs[g], specs[h]) for g in maps]
         t = time.perf_counter()
-        fits[h] = fit_table(table, specs[h], options, starts=starts)
+        fits[h] = fit_table(
+            table, specs[h], options, starts=starts, progress=_prefixed(progress, h)
+        )
         loo[h] = compute_loo(fits[h].run)
         wall[h] = time.perf_counter() - t
         map_s[h] = fits[h].map_s

@@ -91,7 +91,7 @@ def test_fit_equals_the_fitting_stage_and_round_trips_through_netcdf(tmp_path):
 def test_model_options_go_to_the_spec_and_fit_options_to_the_sampler(monkeypatch):
     seen = {}
 
-    def fake_fit_table(table, spec, options):
+    def fake_fit_table(table, spec, options, progress=None):
         seen.update(spec=spec, options=options)
         raise bb.BadInput("stop here")
 
@@ -117,3 +117,19 @@ def test_a_checkout_named_bayesbrdf_does_not_shadow_the_package(tmp_path):
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == bb.__version__
+
+
+def test_progress_is_told_each_stage_of_a_fit():
+    lines = []
+    bb.fit(
+        "synthetic:metal-no-diffraction",
+        "lambert+ggx",
+        quick=True,
+        progress=lines.append,
+        **CHEAP,
+        **CHEAP_QUICK,
+    )
+    text = "\n".join(lines)
+    for what in ("derivative test", "MAP", "sampling"):
+        assert what in text, (what, lines)
+    assert any("done in" in line for line in lines)

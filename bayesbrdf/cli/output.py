@@ -33,6 +33,11 @@ OPTION_FLAGS = {
     "backend": "--backend",
     "resume": "--resume",
     "nbrdf_weights": "--nbrdf-weights",
+    "model": "--model",
+    "fresnel": "--fresnel",
+    "metal": "--metal",
+    "spectral": "--spectral",
+    "free_wavelengths": "--free-wavelengths",
 }
 _KEYWORD = re.compile(r"\b(" + "|".join(OPTION_FLAGS) + r")=('[^']*'|\"[^\"]*\"|[^\s,;:)]+)")
 _BARE = re.compile(r"(?<![-\w])(" + "|".join(k for k in OPTION_FLAGS if "_" in k) + r")\b")

@@ -72,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
     with stage(
         say, "wavelength test", f"({len(specs)} fits: {', '.join(s.name for s in specs.values())})"
     ):
-        result = wavelength_test(table, base, options, name=args.source)
+        result = wavelength_test(table, base, options, name=args.source, progress=say)
     summary = result.summary
     if args.plot:
         from bayesbrdf.plots import plot_wavelength, save_figure

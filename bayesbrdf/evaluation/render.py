@@ -76,7 +76,7 @@ def check_lights(lights: Sequence[Sequence[float]]) -> tuple[tuple[float, float]
             raise BadInput(f"light angle θ = {theta:g}°: must be in [0, 90) (from the view axis)")
         out.append((theta, phi))
     if not out:
-        raise BadInput("no light given; e.g. --light-angles 45,0")
+        raise BadInput("no light given; give at least one (θ, φ) pair, e.g. (45, 0)")
     return tuple(out)
 
 

@@ -140,7 +140,7 @@ class ModelSpec:
             if self.metal not in METALS:
                 raise BadInput(f"unknown metal {self.metal!r}; valid: {', '.join(METALS)}")
             if self.fresnel != "conductor":
-                raise BadInput("--metal needs --fresnel conductor")
+                raise BadInput(f"metal={self.metal!r} needs fresnel='conductor'")
         if len(self.wavelengths) != 3 or not all(0.2 < w < 2.0 for w in self.wavelengths):
             raise BadInput(
                 f"wavelengths must be three values in µm (0.2-2), got {self.wavelengths}"

@@ -228,7 +228,7 @@ class LogPosterior:
             raise ValueError(f"priors must cover {expected}, got {tuple(priors.names)}")
         if likelihood == "mixture":
             if plan.spec.specular is None or plan.spec.diffraction is None:
-                raise BadInput("--likelihood mixture needs a specular and a diffraction lobe")
+                raise BadInput("likelihood='mixture' needs a specular and a diffraction lobe")
             if mixture_prior is None:
                 raise ValueError("the mixture likelihood needs the per-point prior")
         self.plan, self.priors, self.data = plan, priors, data

@@ -138,9 +138,10 @@ def test_unknown_name_lists_close_matches(fake_npz):
 
 def test_weights_path_resolution(tmp_path, monkeypatch, fake_npz):
     monkeypatch.delenv("BAYESBRDF_DATA", raising=False)
+    monkeypatch.setattr("bayesbrdf.core.data.default_data_home", lambda: None)  # no checkout
     with pytest.raises(BadInput) as e:
         nbrdf_weights_path()
-    assert "BAYESBRDF_DATA" in str(e.value) and "--nbrdf-weights" in str(e.value)
+    assert "BAYESBRDF_DATA" in str(e.value) and "nbrdf_weights" in str(e.value)
     monkeypatch.setenv("BAYESBRDF_DATA", str(tmp_path))
     with pytest.raises(BadInput) as e:
         nbrdf_weights_path()
