@@ -56,6 +56,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -321,10 +322,10 @@ def _prediction_errors(setting, spec, out, table, grid, truth, options) -> tuple
     if setting.raw_fraction is not None:
         # The fit's own subsample and mask (fit._raw_scene: same seed, same θd cut).
         sample = subsample_raw(table, setting.raw_fraction, seed=options.seed)
-        scene = RawScene(sample)
+        raw_scene = RawScene(sample)
         cut = np.radians(reduced.settings["theta_d_cut_deg"])
-        mask = scene.channel_mask & (scene.theta_d < cut)[:, None]
-        pred = compile_plan(spec, scene, eps=reduced.eps).evaluate(theta)[0]
+        mask = raw_scene.channel_mask & (raw_scene.theta_d < cut)[:, None]
+        pred = compile_plan(spec, raw_scene, eps=reduced.eps).evaluate(theta)[0]
         return prediction_error(pred, raw_reference(grid, sample), mask, eps=reduced.eps), np.nan
     scene = ReducedScene(reduced, phi_mode=setting.phi_mode, K=setting.K)
     mask = FitData.from_scene(reduced, scene).mask
@@ -380,7 +381,7 @@ def _fit_one(setting, base_spec, budget, seed, table, grid, truth) -> dict:
 
 
 def _row(setting: Setting, results: Sequence[dict], budget: Budget, default: bool) -> dict:
-    row = {"knob": setting.knob, "value": _label(setting, budget)}
+    row: dict[str, Any] = {"knob": setting.knob, "value": _label(setting, budget)}
     for key in ("wall_s", "pred_error", "post_error", "covered"):
         row[key] = float(np.mean([r[key] for r in results]))
     row["pred_error_knob"] = float(np.mean([_knob_error(setting.knob, r) for r in results]))

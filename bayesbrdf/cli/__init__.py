@@ -45,8 +45,8 @@ class _Parser(argparse.ArgumentParser):
         raise BadInput(f"{self.prog}: {message} (see '{self.prog} --help')")
 
 
-def _common() -> argparse.ArgumentParser:
-    common = argparse.ArgumentParser(add_help=False)
+def _common() -> _Parser:
+    common = _Parser(add_help=False)
     g = common.add_argument_group("common options")
     g.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     g.add_argument("--debug", action="store_true", help="show tracebacks on errors")

@@ -62,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
         raise BadInput(f"--out {out} exists and is not a directory")
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    log = [] if args.json else None
+    log: list[str] | None = [] if args.json else None
 
     def say(msg: str) -> None:
         if log is None:

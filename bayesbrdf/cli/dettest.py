@@ -144,5 +144,6 @@ def main(args: argparse.Namespace) -> int:
             p["plot"] = str(args.plot)
     payload = payloads[0] if len(payloads) == 1 else payloads
     text = "\n\n".join(dettest_text(r) for r in results)
-    emit(args, payload, text)
+    # emit is annotated for one dict; it prints a list (several sources) as well.
+    emit(args, payload, text)  # type: ignore[arg-type]
     return 0

@@ -41,8 +41,12 @@ def info_payload(spec: str, table: BRDFTable) -> dict:
     reduced = reduce_table(table)
     n_valid = np.count_nonzero(table.mask.reshape(-1, len(CHANNELS)), axis=0)
     fraction = table.valid_fraction()
-    pooled_pairs = np.where(reduced.valid, reduced.n_pairs, 0).sum(axis=(0, 1))
-    per = {key: {} for key in ("valid_fraction", "n_valid", "min", "max", "noise_level")}
+    n_pairs = reduced.n_pairs
+    assert n_pairs is not None  # reduce_table always counts the mirror pairs
+    pooled_pairs = np.where(reduced.valid, n_pairs, 0).sum(axis=(0, 1))
+    per: dict[str, dict[str, float | int | None]] = {
+        key: {} for key in ("valid_fraction", "n_valid", "min", "max", "noise_level")
+    }
     empty = []
     for c, ch in enumerate(CHANNELS):
         valid_values = table.values[..., c][table.mask[..., c]]

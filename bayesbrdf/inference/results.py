@@ -33,7 +33,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -127,9 +127,9 @@ def run_info(dt: "xarray.DataTree") -> dict[str, Any]:
     """
     attrs = dict(dt.attrs)
     encoded = json.loads(attrs.pop("json_attrs", "[]"))
-    info = {}
+    info: dict[str, Any] = {}
     for key, value in attrs.items():
-        info[key] = json.loads(value) if key in encoded else _jsonable(value)
+        info[cast(str, key)] = json.loads(value) if key in encoded else _jsonable(value)
     return info
 
 
@@ -247,7 +247,9 @@ def build_run(
         "draw": np.arange(n_draw),
         "ensemble": ("chain", np.asarray(result.ensemble, dtype=int)),
     }
-    post_vars = {name: (("chain", "draw"), x[..., i]) for i, name in enumerate(names)}
+    post_vars: dict[str, tuple[tuple[str, ...], np.ndarray]] = {
+        name: (("chain", "draw"), x[..., i]) for i, name in enumerate(names)
+    }
     if derived is not None:
         for dname, values in derived(flat).items():
             if dname in post_vars:
@@ -391,7 +393,7 @@ def _scalar_names(dt: "xarray.DataTree", names: Sequence[str] | None) -> list[st
     if "posterior" not in dt.children:
         raise BadInput("the run has no posterior group")
     post = dt["posterior"]
-    scalar = [n for n, v in post.data_vars.items() if v.dims == ("chain", "draw")]
+    scalar = [cast(str, n) for n, v in post.data_vars.items() if v.dims == ("chain", "draw")]
     if names is None:
         return scalar
     missing = [n for n in names if n not in scalar]
@@ -437,11 +439,12 @@ def summarize(dt: "xarray.DataTree", names: Sequence[str] | None = None) -> dict
     low, high = f"hdi{round(CI_PROB * 100)}_lb", f"hdi{round(CI_PROB * 100)}_ub"
     post = dt["posterior"]
     ensemble = post.coords["ensemble"].values if "ensemble" in post.coords else None
-    nested_ok = ensemble is not None and len(np.unique(ensemble)) >= 2
+    # The ensembles when nested R-hat is defined (at least two of them), else None.
+    nested = ensemble if ensemble is not None and len(np.unique(ensemble)) >= 2 else None
     out = {}
     for name in names:
         draws = np.asarray(post[name].values, dtype=float)
-        nrh = diagnostics.nested_rhat(draws, ensemble) if nested_ok else None
+        nrh = diagnostics.nested_rhat(draws, nested) if nested is not None else None
         out[name] = {
             "mean": float(table.loc[name, "mean"]),
             "sd": float(table.loc[name, "sd"]),
@@ -513,7 +516,8 @@ def compute_loo(dt: "xarray.DataTree", *, block: int = LOO_BLOCK) -> "LooResult"
     reff = _reff(dt, n_samples)
     whole = None if da.ndim == 3 else np.asarray(da.values).reshape(n_samples, n_obs)
     block = max(1, int(block))
-    elpd_i, pareto_k, lppd = [], [], 0.0
+    elpd_blocks: list[np.ndarray] = []
+    pareto_k, lppd = [], 0.0
     good_k = float("nan")
     for start in range(0, n_obs, block):
         stop = min(start + block, n_obs)
@@ -522,11 +526,11 @@ def compute_loo(dt: "xarray.DataTree", *, block: int = LOO_BLOCK) -> "LooResult"
         else:
             values = whole[:, start:stop]
         part = psis_loo(np.asarray(values, dtype=float).reshape(n_samples, -1), reff=reff)
-        elpd_i.append(part.elpd_i)
+        elpd_blocks.append(part.elpd_i)
         pareto_k.append(part.pareto_k)
         lppd += part.p_loo + part.elpd
         good_k = part.good_k
-    elpd_i = np.concatenate(elpd_i)
+    elpd_i = np.concatenate(elpd_blocks)
     elpd = float(elpd_i.sum())
     return LooResult(
         elpd=elpd,

@@ -59,6 +59,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -554,7 +555,7 @@ def sample_ensembles(
 
     ensemble = np.repeat(np.arange(k_ens), n_walk)
     thresholds = {"min_ess": min_ess, "max_nested_rhat": max_nested_rhat}
-    thresholds["min_burn"] = max(_fit_steps(pilot)) if surrogate else 0
+    min_burn = max(_fit_steps(pilot)) if surrogate else 0
     done = min(s.iteration for s in samplers)
     fit_steps = _fit_steps(pilot) if surrogate else ()
     if any(t <= done for t in fit_steps):
@@ -567,7 +568,11 @@ def sample_ensembles(
         bar = tqdm(total=max_steps, initial=min(done, max_steps), unit="step", desc="emcee")
     # A resumed run is checked where it stands only at a check point, as the original run was.
     at_check_point = done > 0 and (done % chunk == 0 or done >= max_steps)
-    check = _check(samplers, names, ensemble, **thresholds) if at_check_point else None
+    check = (
+        _check(samplers, names, ensemble, min_burn=min_burn, **thresholds)
+        if at_check_point
+        else None
+    )
     try:
         while done < max_steps and not (check is not None and check.converged):
             target = min(max_steps, (done // chunk + 1) * chunk)
@@ -596,7 +601,7 @@ def sample_ensembles(
                 _install_surrogates(samplers, transitions, backends, done, pilot, noise)
             if done % chunk and done < max_steps:
                 continue  # a surrogate fit, not a check point
-            check = _check(samplers, names, ensemble, **thresholds)
+            check = _check(samplers, names, ensemble, min_burn=min_burn, **thresholds)
             if bar is None and report is not None:
                 diag = check.diagnostics
                 report(
@@ -616,8 +621,10 @@ def sample_ensembles(
         if bar is not None:
             bar.close()
 
+    # The loop ends at a check point: at or past max_steps (>= 1), or converged.
+    assert check is not None
     acceptance = np.concatenate([s.acceptance_fraction for s in samplers])
-    settings = {"move_set": moves, "moves": [list(m) for m in MOVES]}
+    settings: dict[str, Any] = {"move_set": moves, "moves": [list(m) for m in MOVES]}
     if surrogate:
         plain = 1.0 - TRANSITION_WEIGHT
         settings["moves"] = [["SurrogateTransition", TRANSITION_WEIGHT]] + [

@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from numpy.lib.npyio import NpzFile
 
 from bayesbrdf.core.data import ENV_VAR, get_data_home
 from bayesbrdf.core.errors import BadInput
@@ -90,9 +91,10 @@ def nbrdf_weights_path(explicit: str | os.PathLike | None = None) -> Path:
     return path
 
 
-def _open_npz(path: Path):
+def _open_npz(path: Path) -> NpzFile:
     try:
-        return np.load(path, allow_pickle=False)
+        z: NpzFile = np.load(path, allow_pickle=False)
+        return z
     except (OSError, ValueError) as e:
         raise BadInput(f"{path}: not a readable .npz weights file ({e})") from e
 
