@@ -145,5 +145,5 @@ def main(args: argparse.Namespace) -> int:
     payload = payloads[0] if len(payloads) == 1 else payloads
     text = "\n\n".join(dettest_text(r) for r in results)
     # emit is annotated for one dict; it prints a list (several sources) as well.
-    emit(args, payload, text)  # type: ignore[arg-type]
+    emit(args, payload, text)
     return 0

@@ -110,7 +110,7 @@ def to_jsonable(obj):
     return obj
 
 
-def emit(args, payload: dict, text: str) -> None:
+def emit(args, payload: dict | list, text: str) -> None:
     """Print ``payload`` as JSON when ``args.json`` is set, else print ``text``."""
     if getattr(args, "json", False):
         json.dump(to_jsonable(payload), sys.stdout, indent=2, allow_nan=False)

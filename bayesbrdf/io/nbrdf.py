@@ -93,10 +93,12 @@ def nbrdf_weights_path(explicit: str | os.PathLike | None = None) -> Path:
 
 def _open_npz(path: Path) -> NpzFile:
     try:
-        z: NpzFile = np.load(path, allow_pickle=False)
-        return z
+        z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:
         raise BadInput(f"{path}: not a readable .npz weights file ({e})") from e
+    if not isinstance(z, NpzFile):  # a .npy file loads as one array
+        raise BadInput(f"{path}: a single array, not an .npz weights file of named arrays")
+    return z
 
 
 def nbrdf_names(path: str | os.PathLike) -> list[str]:

@@ -158,6 +158,10 @@ def test_weights_path_resolution(tmp_path, monkeypatch, fake_npz):
     bad.write_bytes(b"not a zip")
     with pytest.raises(BadInput, match="not a readable"):
         nbrdf_names(bad)
+    single = tmp_path / "single.npy"
+    np.save(single, np.zeros(3))
+    with pytest.raises(BadInput, match="a single array, not an .npz"):
+        nbrdf_names(single)
 
 
 @pytest.mark.data
