@@ -10,6 +10,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from bayesbrdf.inference.priors import PriorSet, default_priors, load_priors
 from bayesbrdf.physics.model import ModelSpec
 from bayesbrdf.posterior.log_posterior import LIKELIHOODS, DominanceTerm, FitData, LogPosterior
 from bayesbrdf.reduction import Reduced, reduce_table, subsample_raw
+
+if TYPE_CHECKING:
+    import xarray
 
 __all__ = [
     "QUICK",
@@ -132,7 +136,7 @@ class FitOptions:
 
 
 #: ``--quick``: a short but real run (converged is reported honestly).
-QUICK = {
+QUICK: dict[str, Any] = {
     "walkers": 0,
     "ensembles": 2,
     "max_steps": 200,
@@ -321,7 +325,7 @@ def check_options(options: FitOptions, spec: ModelSpec | None = None) -> None:
 class FitOutput:
     """What :func:`fit_table` returns."""
 
-    run: "object"  # xarray.DataTree
+    run: "xarray.DataTree"
     spec: ModelSpec
     dettest: DetTest
     reduced: Reduced
@@ -454,7 +458,7 @@ def fit_table(
         )
     map_s = time.perf_counter() - t_map
     walkers = default_walkers(len(names), options.walkers)
-    starts = ensemble_starts(
+    walker_starts = ensemble_starts(
         post_map, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds, rng=rng
     )
     sampling = stage(
@@ -466,7 +470,7 @@ def fit_table(
     with sampling:
         result = sample_ensembles(
             post,
-            starts,
+            walker_starts,
             seed=options.seed,
             max_steps=options.max_steps,
             chunk=options.chunk,
