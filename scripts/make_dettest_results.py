@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     fig = plot_dettest(
         [fig_results[n] for n in FIG1_MATERIALS], names=[f"nbrdf:{n}" for n in FIG1_MATERIALS]
     )
-    save_figure(fig, out / "dettest_fig1.png", dpi=100)
+    save_figure(fig, out / "dettest_fig1.png", dpi=60)  # under 1 MB (the pre-commit limit)
     value = [row for p in VALUE_PRESETS for s in NOISE_LEVELS for row in value_rows(p, s)]
     write_csv(out / "dettest_value_dominance.csv", value)
     print(summary(rows, value, test_times))
