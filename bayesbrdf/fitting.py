@@ -109,6 +109,18 @@ class FitOptions:
         The sampler's move set: ``de-stretch`` (emcee's DE and stretch moves, the default) or
         ``surrogate`` (surrogate transitions after a pilot of plain steps; exact, and several
         times more effective samples per step: :mod:`bayesbrdf.inference.moves`).
+
+    See Also
+    --------
+    bayesbrdf.fit : Takes these options, or any of them as keywords.
+    check_options : Validates them against a model before any data is read.
+
+    Examples
+    --------
+    >>> from bayesbrdf import FitOptions
+    >>> opts = FitOptions(seed=3, max_steps=2000)
+    >>> opts.ensembles, opts.moves
+    (4, 'de-stretch')
     """
 
     walkers: int | None = None

@@ -103,9 +103,15 @@ def test_model_options_go_to_the_spec_and_fit_options_to_the_sampler(monkeypatch
     assert seen["options"].max_steps == 200  # the quick setting, under the explicit ones
 
 
-def test_the_api_examples_run_as_doctests():
-    result = doctest.testmod(api, optionflags=doctest.ELLIPSIS)
-    assert result.attempted >= 5 and result.failed == 0
+@pytest.mark.parametrize(
+    "module",
+    ["bayesbrdf.api", "bayesbrdf.fitting", "bayesbrdf.physics.model", "bayesbrdf.core.data"],
+)
+def test_the_public_examples_run_as_doctests(module):
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted >= 1 and result.failed == 0
 
 
 def test_a_checkout_named_bayesbrdf_does_not_shadow_the_package(tmp_path):

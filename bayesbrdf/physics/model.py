@@ -84,6 +84,23 @@ class ModelSpec:
         Sample ``ks`` with a conductor Fresnel (fixed to 1 by default).
     free_wavelengths : bool
         Sample the ratios λ_R/λ_G and λ_B/λ_G (λ_G stays fixed).
+
+    See Also
+    --------
+    ModelSpec.parse : Builds and validates a spec from a ``+``-joined name.
+    bayesbrdf.fit : Takes a spec or its name.
+
+    References
+    ----------
+    .. [1] N. Holzschuch and R. Pacanowski, "Identifying diffraction effects in measured
+       reflectances", EGSR 2015 (the model, eqs. 3-4).
+
+    Examples
+    --------
+    >>> from bayesbrdf import ModelSpec
+    >>> spec = ModelSpec.parse("lambert+ggx+diffraction")
+    >>> spec.parameter_names[:4]
+    ('kd_R', 'kd_G', 'kd_B', 'alpha')
     """
 
     effects: tuple[str, ...]
