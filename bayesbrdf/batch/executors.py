@@ -180,7 +180,7 @@ class LocalPool(Executor):
 
     def __init__(self, jobs: int):
         if int(jobs) != jobs or jobs < 1:
-            raise BadInput(f"--jobs {jobs}: must be a positive integer")
+            raise BadInput(f"jobs={jobs}: must be a positive integer")
         self.n_workers = int(jobs)
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
 
@@ -239,7 +239,7 @@ def parse_scheduler(text: str) -> tuple[str, str | int]:
     if text.startswith("local:"):
         n = text[len("local:") :]
         if not n.isdigit() or int(n) < 1:
-            raise BadInput(f"--scheduler {text}: write local:N with N >= 1 workers, e.g. local:2")
+            raise BadInput(f"scheduler={text}: write local:N with N >= 1 workers, e.g. local:2")
         return "local", int(n)
     parts = urlsplit(text)
     try:
@@ -248,7 +248,7 @@ def parse_scheduler(text: str) -> tuple[str, str | int]:
         port = None
     if parts.scheme not in _SCHEMES or not parts.hostname or port is None:
         raise BadInput(
-            f"--scheduler {text}: give a dask scheduler address tcp://HOST:PORT or local:N "
+            f"scheduler={text}: give a dask scheduler address tcp://HOST:PORT or local:N "
             "(a LocalCluster of N workers)"
         )
     return "remote", text
@@ -395,8 +395,8 @@ def make_executor(jobs: int | None, scheduler: str | None, n_tasks: int) -> Exec
     if scheduler is not None:
         if jobs is not None:
             raise BadInput(
-                "--jobs is the size of the local pool; with --scheduler give the workers there "
-                "(local:N, or the cluster's own)"
+                "jobs=N is the size of the local pool; with scheduler=ADDRESS give the workers "
+                "there (local:N, or the cluster's own)"
             )
         kind, value = parse_scheduler(scheduler)
         if kind == "local":

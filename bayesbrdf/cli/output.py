@@ -38,6 +38,8 @@ OPTION_FLAGS = {
     "metal": "--metal",
     "spectral": "--spectral",
     "free_wavelengths": "--free-wavelengths",
+    "jobs": "--jobs",
+    "scheduler": "--scheduler",
 }
 _KEYWORD = re.compile(r"\b(" + "|".join(OPTION_FLAGS) + r")=('[^']*'|\"[^\"]*\"|[^\s,;:)]+)")
 _BARE = re.compile(r"(?<![-\w])(" + "|".join(k for k in OPTION_FLAGS if "_" in k) + r")\b")
