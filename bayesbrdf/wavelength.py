@@ -12,7 +12,11 @@ every parameter they share, differing only in the diffraction effect:
 They are compared by PSIS-LOO on the reduced data y (the dominance prior is not part of the
 ``log_likelihood`` group): the ELPD of each with its SE, and every paired difference
 ``a - b`` with ``dse = sqrt(n) * std(elpd_a,i - elpd_b,i)`` over the n shared observations.
-The verdict (:func:`decide`) follows DESIGN §7 with margin 2 dse.
+The verdict (:func:`decide`) follows DESIGN §7 with margin 2 dse, and is
+given only where the diagnostics allow it: every hypothesis converged, a reliable LOO estimate
+for each, H_free not clearly below a model it nests, enough diffraction-dominated cells (and,
+with free channel amplitudes, the knee in range); otherwise it is ``inconclusive``, with
+machine-readable reasons and what the ELPD alone would have said (``elpd_verdict``).
 
 Ratios. ``diffraction-free`` evaluates channel c's lobe at f_c = x/λ_c with its own b_c, so
 ``S_c = A_c (1 + b_c² x²/λ_c²)^(-(c_c+1)/2)``. H_λ has ``b_c = b`` in every channel:
@@ -84,6 +88,7 @@ __all__ = [
     "knee_check",
     "lobe_curves",
     "map_parameters",
+    "nested_below",
     "nesting_warnings",
     "paired_difference",
     "predicted_ratios",
@@ -290,16 +295,29 @@ def _diff(delta: Mapping[str, Mapping[str, float]], a: str, b: str) -> tuple[flo
     return -float(v["delta"]), float(v["dse"])
 
 
+def _reason(code: str, message: str, **extra: str) -> dict[str, str]:
+    return {"code": code, "message": message, **extra}
+
+
 def decide(
     elpd: Mapping[str, float],
     delta: Mapping[str, Mapping[str, float]],
     *,
     n_cells: int,
     knee_in_range: bool | None = None,
+    converged: Mapping[str, bool] | None = None,
+    loo_reliable: Mapping[str, bool] | None = None,
+    nested_below: Sequence[str] = (),
     factor: float = DSE_FACTOR,
     min_cells: int = AUTO_MIN_CELLS,
-) -> tuple[str, list[str]]:
-    """The verdict of DESIGN §7 and the reasons for it.
+) -> tuple[str, list[dict[str, str]]]:
+    """The verdict of DESIGN §7, gated on the diagnostics, and the reasons for it.
+
+    The ELPD comparison gives a verdict only where the diagnostics allow one: every
+    hypothesis converged, a reliable LOO estimate for each, H_free not below a model it nests,
+    a large enough diffraction-dominated region and, with free channel amplitudes, the PSD's
+    knee inside the observed f range. Otherwise the verdict is ``inconclusive`` and the
+    reasons say why, with what the ELPD alone would have said.
 
     Parameters
     ----------
@@ -312,6 +330,14 @@ def decide(
     knee_in_range : bool or None
         With free channel amplitudes, whether the observed f range contains the PSD's knee;
         None when the check does not apply.
+    converged : mapping, optional
+        Hypothesis -> whether its chains passed the convergence rule; None: not checked.
+    loo_reliable : mapping, optional
+        Hypothesis -> whether its PSIS-LOO estimate is reliable (every Pareto k at or below
+        the threshold); None: not checked.
+    nested_below : sequence of str
+        Hypotheses nested in H_free that H_free scores clearly below
+        (:func:`nesting_warnings`).
     factor : float
         Decisive margin in paired standard errors.
     min_cells : int
@@ -320,7 +346,26 @@ def decide(
     Returns
     -------
     tuple
-        ``(verdict, reasons)``; the verdict is one of :data:`VERDICTS`.
+        ``(verdict, reasons)``: the verdict is one of :data:`VERDICTS`; each reason is a dict
+        with a machine-readable ``code`` and a ``message``. The codes that make a verdict
+        ``inconclusive`` are ``too-few-cells``, ``knee-not-observed``, ``not-converged:H``,
+        ``cv-unreliable:H`` and ``nesting-violated:H``; the last reason is always the ELPD
+        comparison, ``elpd`` (the verdict stands) or ``elpd-alone`` (gated), with the
+        ELPD's own verdict under ``verdict``.
+
+    Examples
+    --------
+    >>> from bayesbrdf.wavelength import decide
+    >>> elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
+    >>> delta = {"H_lambda-H_0": {"delta": 1000.0, "dse": 10.0},
+    ...          "H_free-H_lambda": {"delta": 0.0, "dse": 1.0},
+    ...          "H_free-H_0": {"delta": 1000.0, "dse": 10.0}}
+    >>> decide(elpd, delta, n_cells=500)[0]
+    'consistent'
+    >>> verdict, reasons = decide(elpd, delta, n_cells=500, converged={"H_lambda": True,
+    ...                           "H_0": False, "H_free": True})
+    >>> verdict, [r["code"] for r in reasons]
+    ('inconclusive', ['not-converged:H_0', 'elpd-alone'])
     """
     best = max(HYPOTHESES, key=lambda h: elpd[h])
 
@@ -332,16 +377,48 @@ def decide(
         d, dse = _diff(delta, best, h)
         return d <= factor * dse
 
-    reasons = []
+    gates = []
     if n_cells < min_cells:
-        reasons.append(
-            f"diffraction-dominated region too small: {n_cells} cells with π > "
-            f"{AUTO_MIN_PRIOR} and Δ > {AUTO_MIN_DELTA} (need {min_cells})"
+        gates.append(
+            _reason(
+                "too-few-cells",
+                f"diffraction-dominated region too small: {n_cells} cells with π > "
+                f"{AUTO_MIN_PRIOR} and Δ > {AUTO_MIN_DELTA} (need {min_cells})",
+            )
         )
     if knee_in_range is False:
-        reasons.append(
-            "with free channel amplitudes only the PSD's knee (b f ≈ 1) separates H_lambda "
-            "from H_0, and the knee lies outside the observed f range"
+        gates.append(
+            _reason(
+                "knee-not-observed",
+                "with free channel amplitudes only the PSD's knee (b f ≈ 1) separates H_lambda "
+                "from H_0, and the knee lies outside the observed f range",
+            )
+        )
+    for h in HYPOTHESES:
+        if converged is not None and not converged[h]:
+            gates.append(
+                _reason(
+                    f"not-converged:{h}",
+                    f"{h}'s chains did not converge (nested R-hat or bulk ESS): its ELPD is not "
+                    "that of a posterior; fit longer (raise max_steps)",
+                )
+            )
+    for h in HYPOTHESES:
+        if loo_reliable is not None and not loo_reliable[h]:
+            gates.append(
+                _reason(
+                    f"cv-unreliable:{h}",
+                    f"{h}'s PSIS-LOO is unreliable (Pareto k above its threshold): its ELPD "
+                    "estimate cannot be trusted",
+                )
+            )
+    for h in nested_below:
+        gates.append(
+            _reason(
+                f"nesting-violated:{h}",
+                f"H_free, which nests {h}, scores below it beyond its extra parameters: its "
+                "chains missed its mode or LOO is off",
+            )
         )
     if near_best("H_lambda") and beats("H_lambda", "H_0"):
         by_elpd = "consistent"
@@ -355,9 +432,29 @@ def decide(
     else:
         by_elpd = "inconclusive"
         why = f"no hypothesis decisive at {factor:g} dse"
-    if reasons:
-        return "inconclusive", [*reasons, f"(ELPD alone would say {by_elpd}: {why})"]
-    return by_elpd, [why]
+    if gates:
+        alone = _reason("elpd-alone", f"ELPD alone would say {by_elpd}: {why}", verdict=by_elpd)
+        return "inconclusive", [*gates, alone]
+    return by_elpd, [_reason("elpd", why, verdict=by_elpd)]
+
+
+def _short_of(
+    delta: Mapping[str, Mapping[str, float]], n_params: Mapping[str, int], h: str, factor: float
+) -> tuple[float, float, int] | None:
+    """``(d, dse, extra)`` when H_free's ELPD falls short of nested ``h`` beyond its price."""
+    d, dse = _diff(delta, "H_free", h)
+    extra = max(n_params["H_free"] - n_params[h], 0)
+    return (d, dse, extra) if d < -(extra + factor * dse) else None
+
+
+def nested_below(
+    delta: Mapping[str, Mapping[str, float]],
+    n_params: Mapping[str, int],
+    *,
+    factor: float = DSE_FACTOR,
+) -> list[str]:
+    """The hypotheses H_free nests and scores clearly below (:func:`nesting_warnings`)."""
+    return [h for h in ("H_lambda", "H_0") if _short_of(delta, n_params, h, factor)]
 
 
 def nesting_warnings(
@@ -390,9 +487,9 @@ def nesting_warnings(
     """
     out = []
     for h in ("H_lambda", "H_0"):
-        d, dse = _diff(delta, "H_free", h)
-        extra = max(n_params["H_free"] - n_params[h], 0)
-        if d < -(extra + factor * dse):
+        short = _short_of(delta, n_params, h, factor)
+        if short is not None:
+            d, dse, extra = short
             out.append(
                 f"H_free nests {h} but its ELPD is lower by {-d:.0f}, more than its {extra} extra "
                 f"parameters + {factor:g} dse ({dse:.0f}) explain: its chains missed its mode or "
@@ -795,13 +892,18 @@ def wavelength_test(
     if base.channel_amplitudes == "free":
         knee = knee_check(fits, det)
     elpd_values = {h: v["elpd"] for h, v in cmp["elpd"].items()}
+    loo_json = {h: _loo_json(loo[h]) for h in HYPOTHESES}
+    converged = {h: bool(run_info(fits[h].run)["sampling"]["converged"]) for h in HYPOTHESES}
+    n_params = {h: len(fits[h].spec.parameter_names) for h in HYPOTHESES}
     verdict, reasons = decide(
         elpd_values,
         cmp["delta"],
         n_cells=n_cells,
         knee_in_range=None if knee is None else knee["in_range"],
+        converged=converged,
+        loo_reliable={h: loo_json[h]["reliable"] for h in HYPOTHESES},
+        nested_below=nested_below(cmp["delta"], n_params),
     )
-    loo_json = {h: _loo_json(loo[h]) for h in HYPOTHESES}
     unreliable = [h for h in HYPOTHESES if not loo_json[h]["reliable"]]
     warnings = []
     if unreliable:
@@ -814,16 +916,13 @@ def wavelength_test(
             )
         )
     ratios, wl_ratios = ratio_summary(fits)
-    converged = {}
-    for h in HYPOTHESES:
-        converged[h] = bool(run_info(fits[h].run)["sampling"]["converged"])
     if not all(converged.values()):
         warnings.append("not converged: " + ", ".join(h for h in HYPOTHESES if not converged[h]))
-    n_params = {h: len(fits[h].spec.parameter_names) for h in HYPOTHESES}
     warnings.extend(nesting_warnings(cmp["delta"], n_params))
     summary = {
         "source": name,
         "verdict": verdict,
+        "elpd_verdict": reasons[-1]["verdict"],
         "reasons": reasons,
         "warnings": warnings,
         "elpd": cmp["elpd"],

@@ -24,6 +24,7 @@ from bayesbrdf.wavelength import (
     knee_check,
     lobe_curves,
     map_parameters,
+    nested_below,
     nesting_warnings,
     paired_difference,
     predicted_ratios,
@@ -102,7 +103,37 @@ def _cmp(elpd: dict, dse: float | dict = 10.0):
 def test_decide_rules(elpd, expected):
     verdict, reasons = decide(*_cmp(elpd), n_cells=1000)
     assert verdict == expected
-    assert reasons
+    assert reasons[-1]["code"] == "elpd" and reasons[-1]["verdict"] == expected
+
+
+ALL = {"H_lambda": True, "H_0": True, "H_free": True}
+
+
+@pytest.mark.parametrize("h", ["H_lambda", "H_0", "H_free"])
+@pytest.mark.parametrize("gate", ["converged", "loo_reliable"])
+def test_a_verdict_needs_every_hypothesis_converged_and_reliable(h, gate):
+    elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
+    assert decide(*_cmp(elpd), n_cells=500, converged=ALL, loo_reliable=ALL)[0] == "consistent"
+    checks = {"converged": ALL, "loo_reliable": ALL, gate: {**ALL, h: False}}
+    verdict, reasons = decide(*_cmp(elpd), n_cells=500, **checks)
+    code = {"converged": "not-converged", "loo_reliable": "cv-unreliable"}[gate]
+    assert verdict == "inconclusive"
+    assert [r["code"] for r in reasons] == [f"{code}:{h}", "elpd-alone"]
+    assert reasons[-1]["verdict"] == "consistent"
+
+
+def test_h_free_below_a_model_it_nests_gates_the_verdict():
+    n = {"H_lambda": 11, "H_0": 11, "H_free": 17}
+    delta = {
+        "H_lambda-H_0": {"delta": 0.0, "dse": 1.0},
+        "H_free-H_lambda": {"delta": -120.0, "dse": 10.0},  # 6 extra + 2 x 10 < 120
+        "H_free-H_0": {"delta": -120.0, "dse": 10.0},
+    }
+    assert nested_below(delta, n) == ["H_lambda", "H_0"]
+    elpd = {"H_lambda": 120.0, "H_0": 120.0, "H_free": 0.0}
+    verdict, reasons = decide(elpd, delta, n_cells=500, nested_below=nested_below(delta, n))
+    assert verdict == "inconclusive"
+    assert [r["code"] for r in reasons][:2] == ["nesting-violated:H_lambda", "nesting-violated:H_0"]
 
 
 def test_decide_uses_the_paired_dse_of_each_pair():
@@ -141,9 +172,15 @@ def test_decide_small_region_and_knee_make_it_inconclusive():
     assert decide(*_cmp(elpd), n_cells=200)[0] == "consistent"
     verdict, reasons = decide(*_cmp(elpd), n_cells=199)
     assert verdict == "inconclusive"
-    assert "too small" in reasons[0] and "would say consistent" in reasons[-1]
+    assert reasons[0]["code"] == "too-few-cells" and "too small" in reasons[0]["message"]
+    assert reasons[-1] == {
+        "code": "elpd-alone",
+        "message": reasons[-1]["message"],
+        "verdict": "consistent",
+    }
+    assert "would say consistent" in reasons[-1]["message"]
     verdict, reasons = decide(*_cmp(elpd), n_cells=5000, knee_in_range=False)
-    assert verdict == "inconclusive" and "knee" in reasons[0]
+    assert verdict == "inconclusive" and reasons[0]["code"] == "knee-not-observed"
     assert decide(*_cmp(elpd), n_cells=5000, knee_in_range=True)[0] == "consistent"
 
 

@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: Version of the batch layout (part of every fingerprint).
-BATCH_FORMAT = 1
+BATCH_FORMAT = 2
 #: Columns of ``summary.csv``.
 SUMMARY_COLUMNS = (
     "source",
@@ -69,6 +69,7 @@ SUMMARY_COLUMNS = (
 #: Columns added to ``summary.csv`` with ``--wavelength`` (the source's verdict, DESIGN §7).
 WAVELENGTH_COLUMNS = (
     "wavelength_verdict",
+    "wavelength_reasons",
     "wavelength_elpd_H_lambda",
     "wavelength_elpd_H_0",
     "wavelength_elpd_H_free",
@@ -440,6 +441,7 @@ def wavelength_columns(summary: dict) -> dict:
 
     return {
         "wavelength_verdict": summary.get("verdict"),
+        "wavelength_reasons": ";".join(r["code"] for r in summary.get("reasons") or []) or None,
         "wavelength_elpd_H_lambda": get(elpd, "H_lambda", "elpd"),
         "wavelength_elpd_H_0": get(elpd, "H_0", "elpd"),
         "wavelength_elpd_H_free": get(elpd, "H_free", "elpd"),

@@ -94,7 +94,7 @@ def format_wavelength(s: dict) -> str:
         f"spectral {s['model']['spectral']}  channel amplitudes "
         f"{s['model']['channel_amplitudes']}  wall {s['wall_s']:.1f} s",
         f"verdict: {s['verdict']}",
-        *(f"  {r}" for r in s["reasons"]),
+        *(f"  [{r['code']}] {r['message']}" for r in s["reasons"]),
         "",
         f"{'hypothesis':<11}{'model':<41}{'elpd':>12}{'se':>9}{'max k':>8}  loo",
     ]

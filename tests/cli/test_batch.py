@@ -376,6 +376,7 @@ def test_dead_worker_fails_only_its_task(tmp_path):
 
 VERDICT = {
     "verdict": "consistent",
+    "reasons": [{"code": "elpd", "message": "H_lambda ahead", "verdict": "consistent"}],
     "elpd": {h: {"elpd": e, "se": 1.0} for h, e in (("H_lambda", -10.0), ("H_0", -30.0))}
     | {"H_free": {"elpd": -11.0, "se": 1.0}},
     "ratios": {"b_R/b_G": {"mean": 1.01}, "b_B/b_G": {"mean": 0.99}},
@@ -413,7 +414,7 @@ def test_wavelength_verdict_columns_and_resume(tmp_path):
     rows = read_csv(tmp_path / "summary.csv")
     assert list(rows[0]) == [*batch_mod.SUMMARY_COLUMNS, *batch_mod.WAVELENGTH_COLUMNS]
     for r in rows:
-        assert r["wavelength_verdict"] == "consistent"
+        assert r["wavelength_verdict"] == "consistent" and r["wavelength_reasons"] == "elpd"
         assert float(r["wavelength_elpd_H_0"]) == -30.0
         assert float(r["wavelength_bR_over_bG"]) == 1.01
         assert int(r["wavelength_n_diffraction_cells"]) == 321

@@ -44,9 +44,20 @@ def inconsistent():
     return json.loads(out)
 
 
-def test_metal_diffraction_is_consistent(consistent):
+def _gated_on_convergence(s: dict) -> None:
+    """A quick run (60 steps) cannot converge: the verdict is gated, the reasons say why."""
+    codes = [r["code"] for r in s["reasons"]]
+    assert s["verdict"] == "inconclusive", s["reasons"]
+    assert any(c.startswith("not-converged:") for c in codes) and codes[-1] == "elpd-alone"
+    for h in HYPS:
+        assert (f"not-converged:{h}" in codes) == (not s["converged"][h])
+        assert (f"cv-unreliable:{h}" in codes) == (not s["loo_reliable"][h])
+
+
+def test_metal_diffraction_is_consistent_by_elpd_and_gated(consistent):
     s, _ = consistent
-    assert s["verdict"] == "consistent", s["reasons"]
+    _gated_on_convergence(s)
+    assert s["elpd_verdict"] == "consistent", s["reasons"]
     d = s["delta"]["H_lambda-H_0"]
     assert d["delta"] > 10 * d["dse"] > 0
     # H_free nests H_λ: no decisive gain from the extra parameters.
@@ -82,9 +93,10 @@ def test_consistent_ratios_and_predictions(consistent):
         assert abs(r["mean"] - 1.0) < 0.02  # generated with one b in every channel
 
 
-def test_wavelength_inconsistent_is_inconsistent(inconsistent):
+def test_wavelength_inconsistent_is_inconsistent_by_elpd_and_gated(inconsistent):
     s = inconsistent
-    assert s["verdict"] == "inconsistent", s["reasons"]
+    _gated_on_convergence(s)
+    assert s["elpd_verdict"] == "inconsistent", s["reasons"]
     for pair in ("H_free-H_lambda", "H_free-H_0"):
         assert s["delta"][pair]["delta"] > 10 * s["delta"][pair]["dse"]
     assert s["ratios"]["b_R/b_G"]["mean"] == pytest.approx(2.0, rel=0.02)
@@ -96,7 +108,10 @@ def test_text_output_of_a_summary(consistent):
 
     s, _ = consistent
     text = format_wavelength(s)
-    assert "verdict: consistent" in text and "H_free ratios" in text and "b_R/b_G" in text
+    assert (
+        "verdict: inconclusive" in text and "[elpd-alone] ELPD alone would say consistent" in text
+    )
+    assert "H_free ratios" in text and "b_R/b_G" in text
 
 
 @pytest.mark.parametrize(

@@ -1,9 +1,10 @@
 """The full tier of the wavelength test (``make test-slow``): every verdict on its preset.
 
 Four presets with known truth, each at two noise levels, with default (full-convergence)
-fits: three per case, 24 in all, hours on a 2-core machine. At the preset's own noise the
-verdict must be the true one; at the high noise it may fall to ``inconclusive`` but never to a
-wrong definite verdict. Where there is a lobe, H_free must converge and its 94 % HDIs of
+fits: three per case, 24 in all, hours on a 2-core machine. A verdict is never a wrong
+definite one; it may be ``inconclusive`` where the fits' own diagnostics gate it (the reasons
+must then be those diagnostics), and at the preset's own noise the ELPD comparison alone must
+give the true verdict. Where there is a lobe, H_free must converge and its 94 % HDIs of
 b_R/b_G and b_B/b_G must contain the generating ratios. Each case writes its row of
 results/wavelength_synthetic.csv.
 """
@@ -118,10 +119,14 @@ def test_verdict_on_preset(preset, noise):
         row[f"{col}_truth"] = "" if truth is None else round(truth[i], 5)
     _write_row(row)
 
+    # Never a wrong definite verdict. A gated one (unconverged or unreliable fits) says why,
+    # and at the preset's own noise the ELPD comparison alone still gives the truth.
+    assert s["verdict"] in (expected, "inconclusive"), s["reasons"]
+    if s["verdict"] != expected:
+        gates = [r["code"].split(":")[0] for r in s["reasons"][:-1]]
+        assert gates and set(gates) <= {"not-converged", "cv-unreliable", "nesting-violated"}
     if noise == "preset":
-        assert s["verdict"] == expected, s["reasons"]
-    else:
-        assert s["verdict"] in (expected, "inconclusive"), s["reasons"]
+        assert s["elpd_verdict"] == expected, s["reasons"]
     if truth is not None:
         # A non-converged H_free can contain the truth only by being wide (seed 5 before
         # find_map's block restarts: [0.02, 10.5] for a true 2).
