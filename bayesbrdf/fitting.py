@@ -5,6 +5,8 @@ run into the summary the ``fit`` and ``summarize`` commands print (DESIGN §8).
 """
 
 import contextlib
+import hashlib
+import json
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -345,6 +347,33 @@ class FitOutput:
     wall_s: float
 
 
+def _fingerprint(table: BRDFTable, spec: ModelSpec, options: FitOptions) -> dict[str, str]:
+    """What a fit's chains are of: the data, the model, the priors and the likelihood.
+
+    Stored in a sampling backend and required equal to resume it, so that chains of another
+    source or model are never continued as this fit's.
+    """
+    data = hashlib.sha256(np.ascontiguousarray(table.values).tobytes())
+    data.update(np.ascontiguousarray(table.mask).tobytes())
+    data.update(table.convention.encode())
+    priors = "default"
+    if options.priors:
+        priors = hashlib.sha256(Path(options.priors).read_bytes()).hexdigest()
+    posterior = {
+        k: getattr(options, k)
+        for k in ("likelihood", "nu", "det_prior_weight", "phi_mode", "phi_samples", "scene")
+    }
+    if options.scene == "raw":
+        posterior["raw_fraction"] = options.raw_fraction
+    return {
+        "source": table.name,
+        "data_sha256": data.hexdigest(),
+        "model": json.dumps(spec.to_dict(), sort_keys=True),
+        "priors_sha256": priors,
+        "posterior": json.dumps(posterior, sort_keys=True),
+    }
+
+
 def _check_channels(reduced: Reduced, name: str) -> None:
     empty = [c for i, c in enumerate(CHANNELS) if not reduced.valid[..., i].any()]
     if empty:
@@ -400,6 +429,11 @@ def fit_table(
     t0 = time.perf_counter()
     name = table.name
     check_options(options, spec)
+    fingerprint = _fingerprint(table, spec, options) if options.backend else None
+    if options.resume and fingerprint is not None:
+        from bayesbrdf.inference.sampling import check_resumable
+
+        check_resumable(str(options.backend), fingerprint)  # before any work
     with stage(progress, "derivative test", f"on {name}"):
         reduced = reduce_table(table)
         _check_channels(reduced, name)
@@ -496,6 +530,7 @@ def fit_table(
             moves=options.moves,
             pilot=DEFAULT_PILOT,
             noise=_noise_hint(priors, data),
+            fingerprint=fingerprint,
         )
     with stage(progress, "building the run", "(pointwise log likelihood for LOO)"):
         run = _assemble(

@@ -56,7 +56,7 @@ import functools
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,6 +82,7 @@ __all__ = [
     "DEFAULT_PILOT",
     "MOVES",
     "SamplingResult",
+    "check_resumable",
     "sample_ensembles",
 ]
 
@@ -90,6 +91,8 @@ DEFAULT_CHUNK = 200
 #: Root attribute that marks a bayesbrdf backend file.
 BACKEND_MARKER = "bayesbrdf_sampling"
 _BACKEND_FORMAT = 1
+#: Prefix of the attributes that say what posterior a backend's chains are of.
+_FINGERPRINT = "fingerprint_"
 
 
 @dataclass
@@ -262,11 +265,13 @@ def _open_backends(
     chunk: int,
     moves: str,
     pilot: int,
+    fingerprint: Mapping[str, str] | None = None,
 ) -> list:
     """One emcee HDFBackend per ensemble, in one file (module docstring)."""
     import h5py
 
     path = Path(path)
+    fingerprint = dict(fingerprint or {})
     k_ens, n_walk, n_dim = shape
     expected = {"seed": seed, "n_ensembles": k_ens, "n_walkers": n_walk, "n_dim": n_dim}
     if moves == "surrogate":
@@ -290,6 +295,7 @@ def _open_backends(
                     f"cannot resume from {path}: it was written with {key} = "
                     f"{attrs.get(key)}, this run has {key} = {value}; use the same settings"
                 )
+        _check_fingerprint(path, attrs, fingerprint)
         written = str(attrs.get("moves", "de-stretch"))
         if written != moves:
             raise BadInput(
@@ -306,8 +312,57 @@ def _open_backends(
                 f.attrs["moves"] = moves
                 for key, value in expected.items():
                     f.attrs[key] = value
+                for name, text in fingerprint.items():
+                    f.attrs[f"{_FINGERPRINT}{name}"] = text
     backend_class = _buffered_backend_class()
     return [backend_class(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
+
+
+def _check_fingerprint(path: Path, attrs: Mapping, fingerprint: Mapping[str, str]) -> None:
+    for key, value in fingerprint.items():
+        written = attrs.get(f"{_FINGERPRINT}{key}")
+        written = written.decode() if isinstance(written, bytes) else written
+        if written != value:
+            raise BadInput(
+                f"cannot resume from {path}: its chains are of {key} {written!r}, this run's "
+                f"{key} is {value!r}; resume only the chains of the same fit, or start new "
+                "chains without resume"
+            )
+
+
+def check_resumable(path: str | Path, fingerprint: Mapping[str, str]) -> None:
+    """Refuse, before any work, to resume chains written for another posterior.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The backend file.
+    fingerprint : mapping of str to str
+        What the chains must be of (e.g. the source's SHA-256, the model, the priors), as
+        :func:`sample_ensembles` stores it when it creates the backend.
+
+    Raises
+    ------
+    BadInput
+        When the file is missing, is not a bayesbrdf backend, or any entry differs (a backend
+        written before fingerprints were stored has none, and is refused too).
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise BadInput(f"cannot resume: backend file {path} does not exist; run without resume")
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = dict(f.attrs)
+    except OSError as e:
+        raise BadInput(f"cannot resume from {path}: not a readable HDF5 file ({e})") from None
+    if BACKEND_MARKER not in attrs:
+        raise BadInput(
+            f"cannot resume from {path}: it is not a bayesbrdf sampling backend "
+            f"(no {BACKEND_MARKER!r} attribute)"
+        )
+    _check_fingerprint(path, attrs, fingerprint)
 
 
 def _fit_steps(pilot: int) -> tuple[int, int]:
@@ -437,6 +492,7 @@ def sample_ensembles(
     moves: str = "de-stretch",
     pilot: int = DEFAULT_PILOT,
     noise: tuple[int, float] | None = None,
+    fingerprint: Mapping[str, str] | None = None,
 ) -> SamplingResult:
     """Run K emcee ensembles in chunks until converged or ``max_steps``.
 
@@ -477,6 +533,9 @@ def sample_ensembles(
         ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
         surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
         quadratic.
+    fingerprint : mapping of str to str, optional
+        With ``backend``: what the chains are of (the source, the model, the priors, ...),
+        stored in a new backend and required equal to resume one (:func:`check_resumable`).
 
     Returns
     -------
@@ -523,7 +582,7 @@ def sample_ensembles(
     if backend is not None:
         backends = _open_backends(
             backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk, moves=moves,
-            pilot=pilot,
+            pilot=pilot, fingerprint=fingerprint,
         )  # fmt: skip
     samplers, transitions = [], []
     children = np.random.SeedSequence(int(seed)).spawn(k_ens)

@@ -118,6 +118,31 @@ def test_resume_continues_bitwise(tmp_path, capsys):
         np.testing.assert_array_equal(a[name].values, b[name].values)
 
 
+def test_resume_refuses_the_chains_of_another_source_before_any_work(tmp_path, capsys, monkeypatch):
+    h5 = tmp_path / "chains.h5"
+    first = ["fit", "synthetic:metal-no-diffraction", *CHEAP, "--max-steps", "20"]
+    assert _run(capsys, [*first, "--backend", str(h5), "--out", str(tmp_path / "a.nc")])[0] == 0
+    before = h5.read_bytes()
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the derivative test ran before the backend was checked")
+
+    monkeypatch.setattr("bayesbrdf.fitting.reduce_table", no_work)
+    other = ["fit", "synthetic:plastic", *CHEAP, "--max-steps", "40", "--backend", str(h5)]
+    code, _, err = _run(capsys, [*other, "--resume", "--out", str(tmp_path / "b.nc")])
+    assert code == 2
+    line = _one_error_line(err)
+    assert "its chains are of source 'synthetic:metal-no-diffraction'" in line
+    assert "'synthetic:plastic'" in line
+    assert h5.read_bytes() == before and not (tmp_path / "b.nc").exists()
+    # the same source with another model: refused on the model
+    model = [*first[:2], "--model", "lambert+beckmann", *CHEAP[2:], "--max-steps", "40"]
+    code, _, err = _run(
+        capsys, [*model, "--backend", str(h5), "--resume", "--out", str(tmp_path / "c.nc")]
+    )
+    assert code == 2 and "its chains are of model" in _one_error_line(err)
+
+
 def _one_error_line(err: str) -> str:
     """The one error line, last; stage lines ("bayesbrdf: loading ...") may come before it."""
     lines = err.strip().splitlines()
