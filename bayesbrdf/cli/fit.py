@@ -1,6 +1,8 @@
 """``bayesbrdf fit``: posterior over roughness, Fresnel and PSD parameters (DESIGN §6, §8)."""
 
 import argparse
+import sys
+from pathlib import Path
 
 from bayesbrdf.cli.args import (
     add_model_arguments,
@@ -220,7 +222,16 @@ def main(args: argparse.Namespace) -> int:
     say = stage_printer(args)
     with stage(say, "loading", args.source):
         table = open_source_from_args(args.source, args)
-    result = fit_table(table, spec, options, progress=say)
+    try:
+        result = fit_table(table, spec, options, progress=say)
+    except KeyboardInterrupt:
+        if args.backend and Path(args.backend).is_file():
+            print(
+                f"bayesbrdf: interrupted: the chains up to the last complete chunk are in "
+                f"{args.backend}; continue them with the same command and --resume",
+                file=sys.stderr,
+            )
+        raise
     with stage(say, "writing", str(out)):
         write_run(out, result.run)
     with stage(say, "LOO and summary"):

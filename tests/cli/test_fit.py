@@ -247,3 +247,30 @@ def test_surrogate_moves_need_more_steps_than_the_pilot(tmp_path, capsys):
     assert "more steps than its pilot of 100; this fit has --max-steps 100" in line
     assert line == err.strip()  # refused before loading: no stage line
     assert not out.exists()
+
+
+def test_an_interrupted_fit_says_where_its_chains_are_and_resumes(tmp_path):
+    """A real SIGINT during sampling: exit 130, a line naming the backend, and a resume."""
+    import signal
+    import subprocess
+    import sys
+
+    h5 = tmp_path / "chains.h5"
+    argv = [sys.executable, "-m", "bayesbrdf", "fit", "synthetic:metal-no-diffraction", *CHEAP,
+            "--backend", str(h5), "--out", str(tmp_path / "r.nc")]  # fmt: skip
+    proc = subprocess.Popen([*argv, "--max-steps", "100000"], stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stderr:  # a line per convergence check: a chunk is stored
+        lines.append(line)
+        if "sampling: step" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+    err = "".join(lines) + proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130, err
+    assert f"chains up to the last complete chunk are in {h5}" in err and "--resume" in err
+    assert not (tmp_path / "r.nc").exists()
+    again = subprocess.run(
+        [*argv, "--max-steps", "400", "--resume"], capture_output=True, text=True, timeout=300
+    )
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "r.nc").exists()
