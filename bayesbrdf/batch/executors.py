@@ -23,12 +23,14 @@ dask is imported only when a :class:`DaskExecutor` is made.
 import abc
 import concurrent.futures
 import contextlib
+import json
 import logging
 import multiprocessing
 import os
 import socket
 import time
 from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 from urllib.parse import urlsplit
 
@@ -46,6 +48,7 @@ __all__ = [
     "check_scheduler",
     "make_executor",
     "parse_scheduler",
+    "read_scheduler_file",
     "single_threaded",
     "worker_info",
 ]
@@ -252,6 +255,40 @@ def parse_scheduler(text: str) -> tuple[str, str | int]:
             "(a LocalCluster of N workers)"
         )
     return "remote", text
+
+
+def read_scheduler_file(path: str | os.PathLike) -> str:
+    """The scheduler address in a scheduler file, as ``dask scheduler --scheduler-file`` writes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The JSON file a running dask scheduler wrote (its ``address`` key is read).
+
+    Returns
+    -------
+    str
+        The address, e.g. ``tcp://10.0.0.5:8786``.
+
+    Raises
+    ------
+    BadInput
+        One line when the file is missing, not JSON, or has no address.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BadInput(
+            f"scheduler_file={str(path)!r} does not exist; start the scheduler with "
+            f"'dask scheduler --scheduler-file {path}' first"
+        ) from None
+    except (OSError, ValueError) as e:
+        raise BadInput(f"scheduler_file={str(path)!r}: not a dask scheduler file ({e})") from None
+    address = doc.get("address") if isinstance(doc, dict) else None
+    if not isinstance(address, str) or not address:
+        raise BadInput(f"scheduler_file={str(path)!r}: no 'address' in it; is it dask's?")
+    return address
 
 
 def check_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:

@@ -53,6 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "to start a LocalCluster of N single-threaded worker processes",
     )
     g.add_argument(
+        "--scheduler-file",
+        metavar="PATH",
+        help="run on the dask scheduler whose file this is, as 'dask scheduler "
+        "--scheduler-file PATH' (and dask-jobqueue) write it; instead of --scheduler",
+    )
+    g.add_argument(
         "--force", action="store_true", help="recompute runs that are already complete in DIR"
     )
     g.add_argument(
@@ -160,6 +166,12 @@ def main(args: argparse.Namespace) -> int:
         wl_base, wl_options = _wavelength_setup(args, specs, options)
     if args.jobs is not None and args.jobs < 1:
         raise BadInput(f"--jobs {args.jobs}: must be at least 1")
+    if args.scheduler_file:
+        if args.scheduler:
+            raise BadInput("--scheduler and --scheduler-file name the same thing; give one")
+        from bayesbrdf.batch.executors import read_scheduler_file
+
+        args.scheduler = read_scheduler_file(args.scheduler_file)
     sources = expand_sources(args.sources, nbrdf_weights=args.nbrdf_weights)
     source_options = _source_options(args, sources)
     tasks = make_tasks(

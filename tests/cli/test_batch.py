@@ -470,3 +470,67 @@ def test_wavelength_refuses_a_base_it_cannot_test(tmp_path):
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and "base model" in lines[0]
     assert not out.exists()
+
+
+def test_a_scheduler_file_points_batch_at_a_running_dask_cluster(local_batch, tmp_path):
+    """`dask scheduler` and `dask worker` started as their own processes, as on a cluster."""
+    dask = str(Path(sys.executable).with_name("dask"))
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "BAYESBRDF_DATA": os.environ.get("BAYESBRDF_DATA", "")}
+    common = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(_free_port()),
+         "--dashboard-address", ":0", "--scheduler-file", str(sched_file)],
+        start_new_session=True, **common,
+    )  # fmt: skip
+    worker = None
+    try:
+        assert _wait_for(sched_file.exists, 60, scheduler)
+        worker = subprocess.Popen(
+            [dask, "worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
+             "--nworkers", "1", "--dashboard-address", ":0"],
+            start_new_session=True, **common,
+        )  # fmt: skip
+        out = tmp_path / "runs"
+        code, _, stderr = run_cli(
+            "batch", GOOD[0], "--out", out, "--scheduler-file", sched_file, *CHEAP
+        )
+        assert code == 0, stderr
+        manifest = json.loads((out / "batch.json").read_text())
+        address = json.loads(sched_file.read_text())["address"]
+        assert manifest["executor"]["kind"] == "dask"
+        assert manifest["executor"]["address"] == address
+        # the same numbers as the local pool's
+        ref = [r for r in read_csv(local_batch["out"] / "summary.csv") if r["source"] == GOOD[0]]
+        assert read_csv(out / "summary.csv") == ref
+    finally:
+        for proc in (worker, scheduler):
+            if proc is not None and _group_alive(proc.pid):
+                os.killpg(proc.pid, signal.SIGTERM)
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [(None, "does not exist; start the scheduler"), ("{", "not a dask scheduler file"),
+     ('{"id": 1}', "no 'address' in it")],
+)  # fmt: skip
+def test_bad_scheduler_files_are_one_line_before_any_work(tmp_path, content, message):
+    path = tmp_path / "scheduler.json"
+    if content is not None:
+        path.write_text(content)
+    out = tmp_path / "runs"
+    code, stdout, stderr = run_cli(
+        "batch", "synthetic:plastic", "--out", out, "--scheduler-file", path
+    )
+    lines = stderr.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and message in lines[0], stderr
+    assert "--scheduler-file" in lines[0] and not out.exists()
+    code, _, stderr = run_cli(
+        "batch", "synthetic:plastic", "--out", out, "--scheduler-file", path,
+        "--scheduler", "local:1",
+    )  # fmt: skip
+    assert code == 2 and ("same thing" in stderr or message in stderr)
