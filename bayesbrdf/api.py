@@ -543,24 +543,13 @@ def render_spheres(
     >>> r.size
     32
     """
-    from bayesbrdf.core.errors import BadInput
     from bayesbrdf.evaluation.render import render_spheres as _render
+    from bayesbrdf.prediction import posterior_model, truth_model
 
     table = _table(source)
     if run is not None:
-        from bayesbrdf.prediction import posterior_draws, posterior_mean, run_spec
-
-        tree = cast("xarray.DataTree", getattr(run, "tree", run))
-        spec = run_spec(tree)
-        names = spec.parameter_names
-        theta = posterior_mean(tree, names)
-        draws = posterior_draws(tree, names, n=n_draws, seed=seed)
+        tree = run.tree if isinstance(run, Run) else run
+        spec, theta, draws = posterior_model(tree, n_draws=n_draws, seed=seed)
         return _render(table, spec, theta, draws=draws, **options)
-    truth = table.provenance.get("truth")
-    if not isinstance(truth, dict):
-        raise BadInput(f"{table.name}: no known model for this source; pass the run of a fit")
-    from bayesbrdf.io.synthetic import spec_from_truth
-
-    spec = spec_from_truth(truth, where=table.name)
-    theta = np.array([truth["parameters"][n] for n in spec.parameter_names])
+    spec, theta = truth_model(table)
     return _render(table, spec, theta, model_label="generating parameters", **options)

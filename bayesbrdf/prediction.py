@@ -29,6 +29,8 @@ __all__ = [
     "run_spec",
     "run_table",
     "run_truth",
+    "posterior_model",
+    "truth_model",
 ]
 
 
@@ -86,6 +88,41 @@ def posterior_draws(
 def posterior_mean(run: "xarray.DataTree", names) -> np.ndarray:
     """(P,) posterior means of ``names``."""
     return np.array([c.mean() for c in _columns(run, names)])
+
+
+def posterior_model(
+    run: "xarray.DataTree", *, n_draws: int, seed: int
+) -> tuple[ModelSpec, np.ndarray, np.ndarray]:
+    """A run's model at its posterior mean, with ``n_draws`` posterior draws (rows).
+
+    Returns
+    -------
+    tuple
+        ``(spec, theta, draws)``: theta (P,) and draws (n_draws, P) in the order of
+        ``spec.parameter_names``.
+    """
+    spec = run_spec(run)
+    names = spec.parameter_names
+    return spec, posterior_mean(run, names), posterior_draws(run, names, n=n_draws, seed=seed)
+
+
+def truth_model(table: BRDFTable) -> tuple[ModelSpec, np.ndarray]:
+    """The generating model and parameters of a synthetic table.
+
+    Raises
+    ------
+    BadInput
+        For a table without a known truth (not synthetic): a model needs a fit of it then.
+    """
+    from bayesbrdf.io.synthetic import spec_from_truth
+
+    truth = table.provenance.get("truth")
+    if not isinstance(truth, dict):
+        raise BadInput(
+            f"{table.name}: no known model for this source; give run=RUN.nc (a fit of it)"
+        )
+    spec = spec_from_truth(truth, where=table.name)
+    return spec, np.array([truth["parameters"][n] for n in spec.parameter_names])
 
 
 def run_table(run: "xarray.DataTree", *, nbrdf_weights=None) -> BRDFTable:

@@ -41,6 +41,7 @@ OPTION_FLAGS = {
     "jobs": "--jobs",
     "scheduler": "--scheduler",
     "scheduler_file": "--scheduler-file",
+    "run": "--run",
 }
 _KEYWORD = re.compile(r"\b(" + "|".join(OPTION_FLAGS) + r")=('[^']*'|\"[^\"]*\"|[^\s,;:)]+)")
 _BARE = re.compile(r"(?<![-\w])(" + "|".join(k for k in OPTION_FLAGS if "_" in k) + r")\b")

@@ -12,10 +12,14 @@ labels. See :mod:`bayesbrdf.evaluation.render`.
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bayesbrdf.cli.args import add_source_argument, open_source_from_args
 from bayesbrdf.cli.output import emit
 from bayesbrdf.core.errors import BadInput
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["HELP", "add_arguments", "parse_light", "render_text", "main"]
 
@@ -88,28 +92,6 @@ def _check_out(path: str) -> Path:
     return p
 
 
-def _model_of_run(run_path: str, n_draws: int, seed: int):
-    from bayesbrdf.inference.results import read_run, run_info
-    from bayesbrdf.prediction import posterior_draws, posterior_mean, run_spec
-
-    run = read_run(run_path)
-    spec = run_spec(run)
-    names = spec.parameter_names
-    theta = posterior_mean(run, names)
-    draws = posterior_draws(run, names, n=n_draws, seed=seed)
-    return spec, theta, draws, str(run_info(run).get("source", ""))
-
-
-def _model_of_truth(table, source: str):
-    from bayesbrdf.io.synthetic import spec_from_truth
-
-    truth = table.provenance.get("truth")
-    if not isinstance(truth, dict):
-        raise BadInput(f"{source}: no known model for this source; give --run RUN.nc (a fit of it)")
-    spec = spec_from_truth(truth, where=source)
-    return spec, [truth["parameters"][n] for n in spec.parameter_names]
-
-
 def render_text(s: dict) -> str:
     """A readable summary of a rendering."""
     lights = ", ".join(f"({v['theta']:g}°, {v['phi']:g}°)" for v in s["lights"])
@@ -144,14 +126,18 @@ def main(args: argparse.Namespace) -> int:
     if args.draws < 2:
         raise BadInput(f"--draws {args.draws}: an sd needs at least 2 draws")
 
-    run_source = None
+    from bayesbrdf.inference.results import read_run, run_info
+    from bayesbrdf.prediction import posterior_model, truth_model
+
+    draws: np.ndarray | None = None  # posterior draws behind the sd image (with --run)
+    run_source, label = None, "truth"
     if args.run:
-        spec, theta, draws, run_source = _model_of_run(args.run, args.draws, args.seed)
-        label = "posterior mean"
+        run = read_run(args.run)
+        spec, theta, draws = posterior_model(run, n_draws=args.draws, seed=args.seed)
+        run_source, label = str(run_info(run).get("source", "")), "posterior mean"
     table = open_source_from_args(args.source, args)
     if not args.run:
-        spec, theta = _model_of_truth(table, args.source)
-        draws, label = None, "truth"
+        spec, theta = truth_model(table)
     rendering = render_spheres(
         table, spec, theta, draws=draws, lights=lights, size=args.size, model_label=label
     )

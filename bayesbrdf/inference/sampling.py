@@ -277,18 +277,7 @@ def _open_backends(
     if moves == "surrogate":
         expected["pilot"] = pilot
     if resume:
-        if not path.is_file():
-            raise BadInput(f"cannot resume: backend file {path} does not exist; run without resume")
-        try:
-            with h5py.File(path, "r") as f:
-                attrs = dict(f.attrs)
-        except OSError as e:
-            raise BadInput(f"cannot resume from {path}: not a readable HDF5 file ({e})") from None
-        if BACKEND_MARKER not in attrs:
-            raise BadInput(
-                f"cannot resume from {path}: it is not a bayesbrdf sampling backend "
-                f"(no {BACKEND_MARKER!r} attribute)"
-            )
+        attrs = _backend_attrs(path)
         for key, value in expected.items():
             if int(attrs.get(key, -1)) != value:
                 raise BadInput(
@@ -347,9 +336,14 @@ def check_resumable(path: str | Path, fingerprint: Mapping[str, str]) -> None:
         When the file is missing, is not a bayesbrdf backend, or any entry differs (a backend
         written before fingerprints were stored has none, and is refused too).
     """
+    path = Path(path)
+    _check_fingerprint(path, _backend_attrs(path), fingerprint)
+
+
+def _backend_attrs(path: Path) -> dict:
+    """The root attributes of a backend to resume; BadInput if it is not one."""
     import h5py
 
-    path = Path(path)
     if not path.is_file():
         raise BadInput(f"cannot resume: backend file {path} does not exist; run without resume")
     try:
@@ -362,7 +356,7 @@ def check_resumable(path: str | Path, fingerprint: Mapping[str, str]) -> None:
             f"cannot resume from {path}: it is not a bayesbrdf sampling backend "
             f"(no {BACKEND_MARKER!r} attribute)"
         )
-    _check_fingerprint(path, attrs, fingerprint)
+    return attrs
 
 
 def _fit_steps(pilot: int) -> tuple[int, int]:
