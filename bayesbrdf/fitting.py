@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-import bayesbrdf
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.core.table import CHANNELS, BRDFTable
+from bayesbrdf.core.versions import package_versions
 from bayesbrdf.dettest.derivatives import (
     DetTest,
     auto_includes_diffraction,
@@ -593,7 +593,9 @@ def _assemble(
         "likelihood": options.likelihood,
         "options": asdict(options),
         "seed": options.seed,
-        "versions": _versions(),
+        "versions": package_versions(
+            ("numpy", "scipy", "emcee", "arviz-base", "arviz-stats", "numba", "xarray")
+        ),
         "timings": {"map_s": map_s, "sampling_s": result.wall_s, "wall_s": wall},
         "map": dict(zip(names, map(float, map_x), strict=True)),
         "dettest": det.to_json(),
@@ -696,18 +698,6 @@ def replace_dominance(post: LogPosterior, dominance: DominanceTerm | None) -> Lo
         beta=post.beta,
         mixture_prior=post.mixture_prior,
     )
-
-
-def _versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {"bayesbrdf": bayesbrdf.__version__}
-    for pkg in ("numpy", "scipy", "emcee", "arviz-base", "arviz-stats", "numba", "xarray"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "absent"
-    return out
 
 
 def _derived(spec: ModelSpec):

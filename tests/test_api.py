@@ -105,7 +105,13 @@ def test_model_options_go_to_the_spec_and_fit_options_to_the_sampler(monkeypatch
 
 @pytest.mark.parametrize(
     "module",
-    ["bayesbrdf.api", "bayesbrdf.fitting", "bayesbrdf.physics.model", "bayesbrdf.core.data"],
+    [
+        "bayesbrdf.api",
+        "bayesbrdf.fitting",
+        "bayesbrdf.physics.model",
+        "bayesbrdf.core.data",
+        "bayesbrdf.core.versions",
+    ],
 )
 def test_the_public_examples_run_as_doctests(module):
     import importlib

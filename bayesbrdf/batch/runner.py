@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import bayesbrdf
 from bayesbrdf.batch.tasks import (
     _NUMERIC,
     _TOKEN_FILE,
@@ -49,6 +48,7 @@ from bayesbrdf.batch.tasks import (
 )
 from bayesbrdf.core.atomic import atomic_path
 from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.versions import package_versions
 
 if TYPE_CHECKING:
     from bayesbrdf.batch.executors import Executor
@@ -142,27 +142,10 @@ def read_summary(path: str | os.PathLike) -> list[dict]:
 
 
 def _versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {"bayesbrdf": bayesbrdf.__version__, "python": sys.version.split()[0]}
-    for pkg in (
-        "numpy",
-        "scipy",
-        "numba",
-        "emcee",
-        "arviz-base",
-        "arviz-stats",
-        "xarray",
-        "h5netcdf",
-        "dask",
-        "distributed",
-        "tqdm",
-    ):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "absent"
-    return out
+    return package_versions(
+        ("numpy", "scipy", "numba", "emcee", "arviz-base", "arviz-stats", "xarray", "h5netcdf",
+         "dask", "distributed", "tqdm")
+    ) | {"python": sys.version.split()[0]}  # fmt: skip
 
 
 def _now() -> str:
