@@ -103,6 +103,19 @@ def _spec(model: str | ModelSpec, **model_options: Any) -> ModelSpec:
     return ModelSpec.parse(model, **model_options)
 
 
+def _settings(
+    model: str | ModelSpec, options: FitOptions | None, quick: bool, kwargs: dict[str, Any]
+) -> tuple[ModelSpec, FitOptions]:
+    """The spec and the fit options that :func:`fit` and :func:`wavelength_test` are given."""
+    from bayesbrdf.fitting import FitOptions, with_quick
+
+    fit_opts, model_opts = _split_options(kwargs)
+    opts = options if options is not None else FitOptions()
+    if quick:
+        opts = with_quick(opts)
+    return _spec(model, **model_opts), replace(opts, **fit_opts)
+
+
 def _split_options(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """Split keyword options into FitOptions fields and ModelSpec fields (unknown: error)."""
     from bayesbrdf.core.errors import BadInput
@@ -263,14 +276,10 @@ def fit(
     >>> run = bb.fit("synthetic:metal-diffraction", quick=True, seed=1)  # doctest: +SKIP
     >>> print(run)  # doctest: +SKIP
     """
-    from bayesbrdf.fitting import FitOptions, fit_table, with_quick
+    from bayesbrdf.fitting import check_options, fit_table
 
-    fit_opts, model_opts = _split_options(kwargs)
-    spec = _spec(model, **model_opts)
-    opts = options if options is not None else FitOptions()
-    if quick:
-        opts = with_quick(opts)
-    opts = replace(opts, **fit_opts)
+    spec, opts = _settings(model, options, quick, kwargs)
+    check_options(opts, spec)  # before the source is read
     return Run(fit_table(_table(source), spec, opts, progress=progress).run)
 
 
@@ -436,15 +445,14 @@ def wavelength_test(
     >>> res = bb.wavelength_test("synthetic:metal-diffraction", quick=True)  # doctest: +SKIP
     >>> res.summary["verdict"]  # doctest: +SKIP
     """
-    from bayesbrdf.fitting import FitOptions, with_quick
+    from bayesbrdf.fitting import check_options
+    from bayesbrdf.wavelength import hypothesis_specs
     from bayesbrdf.wavelength import wavelength_test as _test
 
-    fit_opts, model_opts = _split_options(kwargs)
-    opts = options if options is not None else FitOptions()
-    if quick:
-        opts = with_quick(opts)
-    opts = replace(opts, **fit_opts)
-    return _test(_table(source), _spec(model, **model_opts), opts, progress=progress)
+    base, opts = _settings(model, options, quick, kwargs)
+    for spec in hypothesis_specs(base).values():  # before the source is read
+        check_options(opts, spec)
+    return _test(_table(source), base, opts, progress=progress)
 
 
 def evaluate(

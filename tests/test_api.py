@@ -60,6 +60,10 @@ def test_unknown_options_are_refused_before_any_data_is_read(monkeypatch):
     monkeypatch.setattr(api, "open_source", fail)
     with pytest.raises(bb.BadInput, match="unknown option.*max_stepz.*fit options"):
         bb.fit("synthetic:metal-no-diffraction", "lambert+ggx", max_stepz=10)
+    with pytest.raises(bb.BadInput, match="walkers"):
+        bb.fit("synthetic:metal-no-diffraction", "lambert+ggx", walkers=3)
+    with pytest.raises(bb.BadInput, match="walkers"):
+        bb.wavelength_test("synthetic:metal-diffraction", "lambert+ggx", walkers=3)
 
 
 def test_fit_equals_the_fitting_stage_and_round_trips_through_netcdf(tmp_path):
