@@ -68,7 +68,7 @@ from bayesbrdf.fitting import FitOptions, FitOutput, fit_table
 from bayesbrdf.physics.lobes import channel_wavelengths, f_coordinate
 from bayesbrdf.physics.model import ModelSpec, parse_spectral
 from bayesbrdf.physics.psd import psd_2015
-from bayesbrdf.physics.spectral import band_weights, normalised_band_weights
+from bayesbrdf.physics.spectral import spectral_nodes
 
 __all__ = [
     "CI_PROB",
@@ -720,7 +720,7 @@ def lobe_curves(fit: FitOutput, f: np.ndarray, n_draws: int = _CURVE_DRAWS) -> n
     idx = np.unique(np.linspace(0, total - 1, min(n_draws, total)).round().astype(int))
     lam_c = _mean_wavelengths(fit)
     x = np.asarray(f, dtype=float)[None, :] * lam_c[:, None]  # (3, n)
-    kind, n_bands = parse_spectral(spec.spectral)
+    kind, _ = parse_spectral(spec.spectral)
     out = np.empty((idx.size, 3, x.shape[1]))
     for s, i in enumerate(idx):
         p = {n: float(v[i]) for n, v in draws.items()}
@@ -730,9 +730,8 @@ def lobe_curves(fit: FitOutput, f: np.ndarray, n_draws: int = _CURVE_DRAWS) -> n
         if spec.diffraction == "diffraction-achromatic":
             lam_seen = np.full((3, 1), lam_c[1])
             out[s] = psd_2015(x / lam_seen, amp, b_seen, c)
-        elif kind == "bands":
-            wl, _ = band_weights(n_bands)
-            w = normalised_band_weights(n_bands)
+        elif kind != "effective":
+            wl, w = spectral_nodes(spec.spectral)
             vals = psd_2015(
                 x[:, None, :] / wl[None, :, None], amp[:, :, None], b_seen, c[:, :, None]
             )

@@ -452,13 +452,13 @@ class Plan:
         self.n_points = scene.n_points
         self._col = {name: i for i, name in enumerate(self.parameter_names)}
         self._bounds = _parameter_bounds(spec)
-        self._kind, n_bands = parse_spectral(spec.spectral)
-        # (λ (N,), weights (3, N) with rows summing to 1) in bands mode
+        self._kind, _ = parse_spectral(spec.spectral)
+        # (λ (N,), weights (3, N) with rows summing to 1) unless the mode is effective
         self._bands: tuple[np.ndarray, np.ndarray] | None = None
-        if self._kind == "bands":
-            from bayesbrdf.physics.spectral import band_weights, normalised_band_weights
+        if self._kind != "effective":
+            from bayesbrdf.physics.spectral import spectral_nodes
 
-            self._bands = (np.asarray(band_weights(n_bands)[0]), normalised_band_weights(n_bands))
+            self._bands = spectral_nodes(spec.spectral)
         self._setup_diffraction()
         cos_d = np.cos(scene.theta_d)
         fixed_f, term_factor = self._setup_fresnel(cos_d)
@@ -724,9 +724,9 @@ class Plan:
         """
         lam_c = np.asarray(self.spec.wavelengths, dtype=float)
         if self._bands is not None:
-            from bayesbrdf.physics.spectral import band_centroids
+            from bayesbrdf.physics.spectral import channel_centroids
 
-            lam_c = np.asarray(band_centroids(self._bands[0].size), dtype=float)
+            lam_c = channel_centroids(self.spec.spectral)
         lam = np.repeat(lam_c[None, :], theta.shape[0], axis=0)
         if self.spec.free_wavelengths and self.spec.diffraction is not None:
             lam[:, 0] = lam[:, 1] * self._column(theta, "lambda_R_over_G")

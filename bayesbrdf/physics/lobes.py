@@ -20,7 +20,7 @@ with ``S_c`` the diffraction effect of the model (x = 2 sin θh cos θd, λ in �
 Spectral mode ``bands:N``: only the diffraction lobe (and a conductor Fresnel with ``--metal``,
 from spectral n, k) is integrated over the N wavelengths, channel c = Σ_j w_cj ρ(λ_j) / Σ_j w_cj.
 Wherever one wavelength per channel is still needed (the λ_G of ``diffraction-achromatic``),
-bands mode uses the weights' centroids (:func:`bayesbrdf.physics.spectral.band_centroids`);
+bands mode uses the weights' centroids (:func:`bayesbrdf.physics.spectral.channel_centroids`);
 in effective mode, ``spec.wavelengths``. With free wavelengths, λ_R = lambda_R_over_G·λ_G and
 λ_B = lambda_B_over_G·λ_G (effective mode only).
 
@@ -44,7 +44,7 @@ from bayesbrdf.physics.geometry import cos_theta_io, io_to_half_diff
 from bayesbrdf.physics.model import ModelSpec, parse_spectral
 from bayesbrdf.physics.ndf import NDFS, smith_g
 from bayesbrdf.physics.psd import psd_2015
-from bayesbrdf.physics.spectral import band_centroids, band_weights, normalised_band_weights
+from bayesbrdf.physics.spectral import channel_centroids, spectral_nodes
 
 __all__ = [
     "channel_wavelengths",
@@ -68,8 +68,12 @@ def channel_wavelengths(spec: ModelSpec, params: Mapping[str, float]) -> np.ndar
     ``spec.wavelengths`` in effective mode, the band centroids in bands mode; with free
     wavelengths, λ_G times the sampled ratios.
     """
-    kind, n = parse_spectral(spec.spectral)
-    lam = band_centroids(n) if kind == "bands" else np.asarray(spec.wavelengths, dtype=float)
+    kind, _ = parse_spectral(spec.spectral)
+    lam = (
+        channel_centroids(spec.spectral)
+        if kind != "effective"
+        else np.asarray(spec.wavelengths, dtype=float)
+    )
     if spec.free_wavelengths and spec.diffraction is not None:
         ratios = np.array([params["lambda_R_over_G"], 1.0, params["lambda_B_over_G"]], float)
         lam = lam[1] * ratios
@@ -87,11 +91,10 @@ def _quadrature(spec: ModelSpec, lam_c: np.ndarray) -> tuple[np.ndarray, np.ndar
     Effective mode: one node per channel, its wavelength; bands mode: the N table wavelengths
     for every channel with the normalised band weights.
     """
-    kind, n = parse_spectral(spec.spectral)
-    if kind == "effective":
+    if parse_spectral(spec.spectral)[0] == "effective":
         return lam_c[:, None], np.ones((3, 1))
-    wl, _ = band_weights(n)
-    return np.tile(wl, (3, 1)), normalised_band_weights(n)
+    wl, w = spectral_nodes(spec.spectral)
+    return np.tile(wl, (3, 1)), w
 
 
 def _has_fresnel(spec: ModelSpec) -> bool:

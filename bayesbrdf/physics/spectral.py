@@ -24,7 +24,9 @@ __all__ = [
     "EFFECTIVE_WAVELENGTHS",
     "band_centroids",
     "band_weights",
+    "channel_centroids",
     "normalised_band_weights",
+    "spectral_nodes",
 ]
 
 #: Effective wavelengths (λR, λG, λB) in µm, by preset name.
@@ -97,3 +99,41 @@ def band_centroids(n: int) -> npt.NDArray[np.float64]:
     """
     wl, w = _load(n)
     return (w * wl).sum(axis=1) / w.sum(axis=1)
+
+
+def spectral_nodes(mode: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Wavelength nodes and per-channel weights of a non-effective spectral mode.
+
+    Channel c of a spectral lobe is ``weights[c] @ lobe(wavelengths)``: every evaluation path
+    (plans, :mod:`bayesbrdf.physics.lobes`, the wavelength test's figures) integrates over
+    these nodes, so a new mode needs only a new branch here.
+
+    Parameters
+    ----------
+    mode : str
+        ``"bands:N"`` (see :func:`~bayesbrdf.physics.model.parse_spectral`).
+
+    Returns
+    -------
+    wavelengths_um : numpy.ndarray
+        (N,) nodes in µm.
+    weights : numpy.ndarray
+        (3, N) >= 0, each row summing to 1.
+
+    Raises
+    ------
+    ValueError
+        For ``"effective"`` (one wavelength per channel, no nodes) or an unknown mode.
+    """
+    from bayesbrdf.physics.model import parse_spectral
+
+    kind, n = parse_spectral(mode)
+    if kind == "bands":
+        return band_weights(n)[0], normalised_band_weights(n)
+    raise ValueError(f"spectral mode {mode!r} has no wavelength nodes")
+
+
+def channel_centroids(mode: str) -> npt.NDArray[np.float64]:
+    """One wavelength per channel of a non-effective mode: Σ λ w_c over its nodes, µm, (3,)."""
+    wl, w = spectral_nodes(mode)
+    return w @ wl
