@@ -141,7 +141,14 @@ def add_model_arguments(
     or None when absent (argparse would append to a default list; the command applies
     ``default_model`` itself). Defaults are :class:`~bayesbrdf.physics.model.ModelSpec`'s.
     """
-    from bayesbrdf.physics.model import BAND_COUNTS, CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, METALS
+    from bayesbrdf.physics.model import (
+        BAND_COUNTS,
+        CHANNEL_AMPLITUDES,
+        FRESNELS,
+        MASKINGS,
+        METALS,
+        QUADRATURE_COUNTS,
+    )
 
     g = parser.add_argument_group("model")
     g.add_argument(
@@ -184,8 +191,9 @@ def add_model_arguments(
         "--spectral",
         default=spec_default("spectral"),
         metavar="MODE",
-        help="effective (one wavelength per channel) or bands:N, N in "
-        f"{', '.join(map(str, BAND_COUNTS))} (default %(default)s)",
+        help="effective (one wavelength per channel), bands:N (N uniform wavelengths, N in "
+        f"{', '.join(map(str, BAND_COUNTS))}) or quadrature:N (N Gauss nodes per channel, "
+        f"N in 1-{QUADRATURE_COUNTS[-1]}) (default %(default)s)",
     )
     g.add_argument("--wavelengths", metavar="L", help=wavelengths_help())
     g.add_argument(

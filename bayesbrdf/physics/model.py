@@ -35,28 +35,29 @@ MASKINGS = ("height-correlated", "separable")
 CHANNEL_AMPLITUDES = ("shared", "free")
 METALS = ("Au", "Ag", "Al", "Cu")
 BAND_COUNTS = (9, 41, 81)
+#: Nodes per channel of ``quadrature:N`` (Gauss nodes of each channel's spectral weight).
+QUADRATURE_COUNTS = (1, 2, 3, 4, 5, 6)
 _RGB = ("R", "G", "B")
 
 
 def parse_spectral(mode: str) -> tuple[str, int]:
-    """Split a spectral mode into ``(kind, n_bands)``: ``effective`` -> (effective, 0).
+    """Split a spectral mode into ``(kind, n)``: ``effective`` -> (effective, 0).
 
     Raises
     ------
     BadInput
-        For anything other than ``effective`` or ``bands:N`` with N in {9, 41, 81}.
+        For anything other than ``effective``, ``bands:N`` with N in :data:`BAND_COUNTS` or
+        ``quadrature:N`` with N in :data:`QUADRATURE_COUNTS`.
     """
     if mode == "effective":
         return "effective", 0
-    if mode.startswith("bands:"):
-        try:
-            n = int(mode.split(":", 1)[1])
-        except ValueError:
-            n = -1
-        if n in BAND_COUNTS:
-            return "bands", n
+    kind, _, count = mode.partition(":")
+    valid = {"bands": BAND_COUNTS, "quadrature": QUADRATURE_COUNTS}
+    if kind in valid and count.isdigit() and int(count) in valid[kind]:
+        return kind, int(count)
     raise BadInput(
-        f"unknown spectral mode {mode!r}; use 'effective' or 'bands:N' with N in {BAND_COUNTS}"
+        f"unknown spectral mode {mode!r}; use 'effective', 'bands:N' with N in {BAND_COUNTS} "
+        f"or 'quadrature:N' with N in {QUADRATURE_COUNTS}"
     )
 
 
