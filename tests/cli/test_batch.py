@@ -534,3 +534,75 @@ def test_bad_scheduler_files_are_one_line_before_any_work(tmp_path, content, mes
         "--scheduler", "local:1",
     )  # fmt: skip
     assert code == 2 and ("same thing" in stderr or message in stderr)
+
+
+# ---- a dask worker SIGKILLed mid-task: dask reschedules, nothing is lost -----------------------
+
+
+def _executing(client) -> dict[str, list]:
+    """Worker address -> keys of the tasks it is executing now (queued ones are not listed)."""
+    return {addr: list(keys) for addr, keys in client.call_stack().items() if keys}
+
+
+@pytest.mark.slow
+def test_a_killed_dask_worker_loses_no_task(local_batch, tmp_path):
+    """Two one-thread workers as processes; SIGKILL the one running a task, 1 s into it."""
+    distributed = pytest.importorskip("distributed")
+    from bayesbrdf.bench.scaleout import dask_processes
+
+    out = tmp_path / "runs"
+    out.mkdir()
+    env = {**os.environ, "BAYESBRDF_DATA": os.environ.get("BAYESBRDF_DATA", "")}
+    with dask_processes(2, tmp_path, env=env) as cluster:
+        argv = [BAYESBRDF, "batch", *GOOD, "--out", str(out), "--scheduler-file",
+                str(cluster.scheduler_file), *CHEAP, "--json", "-q"]  # fmt: skip
+        batch = subprocess.Popen(
+            argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+        )
+        try:
+            with distributed.Client(cluster.address, timeout=30, set_as_default=False) as client:
+                victim = None
+                deadline = time.monotonic() + 120
+                while victim is None and time.monotonic() < deadline and batch.poll() is None:
+                    before = _executing(client)
+                    time.sleep(1.0)
+                    now = _executing(client)
+                    # the same task still running a second later: well inside it, not at its end
+                    still = [a for a, k in now.items() if set(k) & set(before.get(a, ()))]
+                    victim = still[0] if still else None
+                assert victim is not None, "no task was seen running"
+                name = client.scheduler_info()["workers"][victim]["name"]
+                killed = cluster.workers[cluster.names.index(name)]
+                killed_key = now[victim][0]
+                os.kill(killed.pid, signal.SIGKILL)
+                killed.wait(timeout=10)
+                # the scheduler notices the dead worker and gives its tasks to the other one
+                assert _wait_for(lambda: len(client.scheduler_info()["workers"]) == 1, 60, batch)
+            stdout, stderr = batch.communicate(timeout=300)
+        finally:
+            if _group_alive(batch.pid):
+                os.killpg(batch.pid, signal.SIGKILL)
+                batch.wait()
+    assert batch.returncode == 0, stderr.decode()
+    doc = json.loads(stdout)
+    assert (doc["done"], doc["failed"]) == (3, 0), doc
+    manifest = json.loads((out / "batch.json").read_text())
+    assert manifest["status"] == "complete"
+    assert [t["status"] for t in manifest["tasks"]] == ["done"] * 3
+    # the task that was running when its worker died was finished by the other worker; the
+    # dead one can only have finished tasks before it died
+    pids = [t["worker"]["pid"] for t in manifest["tasks"]]
+    survivor = next(p.pid for p in cluster.workers if p is not killed)
+    assert pids.count(killed.pid) <= 2 and pids.count(survivor) >= 1, (pids, killed_key)
+    assert set(pids) <= {killed.pid, survivor}
+    # every run reads back, no temporary is left, and the numbers are the undisturbed run's
+    runs = sorted(p.name for p in out.glob("*.nc"))
+    assert runs == sorted(f"synthetic-{p}__lambert+ggx.nc" for p in PRESET_NAMES)
+    for p in runs:
+        read_run(out / p)
+    assert not list(out.glob(".*.tmp"))
+    ref = [r for r in read_csv(local_batch["out"] / "summary.csv") if r["source"] in GOOD]
+    assert read_csv(out / "summary.csv") == ref
+    seeds = {t["source"]: t["seed"] for t in manifest["tasks"]}
+    ref_seeds = json.loads((local_batch["out"] / "batch.json").read_text())["tasks"]
+    assert seeds == {t["source"]: t["seed"] for t in ref_seeds if t["source"] in GOOD}
