@@ -10,14 +10,14 @@ import json
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bayesbrdf.core.errors import BadInput
-from bayesbrdf.core.table import CHANNELS, BRDFTable
+from bayesbrdf.core.table import CHANNELS, N_THETA_D, N_THETA_H, BRDFTable
 from bayesbrdf.core.versions import package_versions
 from bayesbrdf.dettest.derivatives import (
     DetTest,
@@ -337,7 +337,27 @@ def check_options(options: FitOptions, spec: ModelSpec | None = None) -> None:
 
 @dataclass
 class FitOutput:
-    """What :func:`fit_table` returns."""
+    """What :func:`fit_table` returns.
+
+    Attributes
+    ----------
+    run : xarray.DataTree
+        The posterior run (:func:`bayesbrdf.inference.results.build_run`).
+    spec : ModelSpec
+        The fitted model (``auto`` resolved).
+    dettest : DetTest
+        The derivative test of the data.
+    reduced : Reduced
+        The φd-reduced data.
+    map_s, wall_s : float
+        Seconds spent in the MAP search and in the whole fit.
+    heldout : numpy.ndarray or None
+        (90, 90) bool, the (θh, θd) cells left out of the likelihood (``fit_table(heldout=)``).
+    map_z : numpy.ndarray or None
+        (P,) the MAP in sampler coordinates.
+    final_walkers : numpy.ndarray or None
+        (K, W, P) the ensembles' last walkers in sampler coordinates: a warm start for a refit.
+    """
 
     run: "xarray.DataTree"
     spec: ModelSpec
@@ -345,9 +365,58 @@ class FitOutput:
     reduced: Reduced
     map_s: float
     wall_s: float
+    heldout: np.ndarray | None = None
+    map_z: np.ndarray | None = None
+    final_walkers: np.ndarray | None = None
+    _scoring: LogPosterior | None = field(default=None, repr=False)
+    _obs: np.ndarray | None = field(default=None, repr=False)
+
+    def obs_cells(self) -> np.ndarray:
+        """(n_obs, 2) int cell indices (iθh, iθd) of every observation of the full data.
+
+        The observations are the scene's (point, channel) pairs with data, in C order: the
+        order of the run's ``log_likelihood`` when nothing is held out.
+        """
+        if self._obs is None:
+            raise BadInput("this fit keeps no observation index (it was not made by fit_table)")
+        return self._obs[:, :2].copy()
+
+    def pointwise_log_likelihood(self, cells: np.ndarray) -> np.ndarray:
+        """Pointwise log-likelihood of the posterior at the observations of some cells.
+
+        For cross-validation: score the cells a fit held out (``fit_table(heldout=)``) with its
+        posterior draws (the same draws as the run's ``log_likelihood`` group).
+
+        Parameters
+        ----------
+        cells : numpy.ndarray
+            (90, 90) bool over (θh, θd) cells.
+
+        Returns
+        -------
+        numpy.ndarray
+            (1, draws, n) for the n observations of those cells, in the order of
+            :meth:`obs_cells` restricted to them.
+        """
+        from bayesbrdf.inference.results import MAX_LOO_DRAWS, thinned_indices
+
+        if self._scoring is None or self._obs is None:
+            raise BadInput("this fit cannot score observations (it was not made by fit_table)")
+        cells = _cell_mask(cells, "cells")
+        post = self.run["posterior"]
+        names = self._scoring.priors.names
+        x = np.stack([np.asarray(post[n].values, dtype=float) for n in names], axis=-1)
+        flat = x.reshape(-1, len(names))
+        flat = flat[thinned_indices(flat.shape[0], MAX_LOO_DRAWS)]
+        point, channel = self._obs[:, 2], self._obs[:, 3]
+        pick = cells[self._obs[:, 0], self._obs[:, 1]]
+        ll = self._scoring.pointwise(flat)[:, point[pick], channel[pick]]
+        return ll[None]
 
 
-def _fingerprint(table: BRDFTable, spec: ModelSpec, options: FitOptions) -> dict[str, str]:
+def _fingerprint(
+    table: BRDFTable, spec: ModelSpec, options: FitOptions, heldout: np.ndarray | None = None
+) -> dict[str, str]:
     """What a fit's chains are of: the data, the model, the priors and the likelihood.
 
     Stored in a sampling backend and required equal to resume it, so that chains of another
@@ -365,6 +434,8 @@ def _fingerprint(table: BRDFTable, spec: ModelSpec, options: FitOptions) -> dict
     }
     if options.scene == "raw":
         posterior["raw_fraction"] = options.raw_fraction
+    if heldout is not None:
+        posterior["heldout_sha256"] = hashlib.sha256(np.packbits(heldout).tobytes()).hexdigest()
     return {
         "source": table.name,
         "data_sha256": data.hexdigest(),
@@ -397,6 +468,8 @@ def fit_table(
     *,
     starts: Sequence[Mapping[str, float]] = (),
     progress: Progress | None = None,
+    heldout: np.ndarray | None = None,
+    warm: FitOutput | None = None,
 ) -> FitOutput:
     """Fit ``spec`` to a BRDF table; return the posterior run and what it was built from.
 
@@ -416,6 +489,14 @@ def fit_table(
         Told each stage as it starts and ends (derivative test, MAP, sampling, run): see
         :func:`stage`; without the sampler's bar (``options.progress``), also each
         convergence check (``"sampling: step 400 of 6000, ..."``).
+    heldout : numpy.ndarray, optional
+        (90, 90) bool over (θh, θd) cells: cells left out of the likelihood, e.g. a fold of
+        cross-validation (:meth:`FitOutput.pointwise_log_likelihood` scores them afterwards).
+        The derivative test still sees every cell (its dominance term uses the kept cells).
+    warm : FitOutput, optional
+        A fit of the same source and model (e.g. on all cells) to start from: its MAP is
+        polished by one local optimisation instead of the MAP search, and its last walkers
+        start the ensembles (same ensembles and walkers). Not with ``options.resume``.
 
     Returns
     -------
@@ -424,16 +505,21 @@ def fit_table(
     Raises
     ------
     BadInput
-        A bad setting, an empty channel, a model the data cannot constrain, a bad priors file.
+        A bad setting, an empty channel, a model the data cannot constrain, a bad priors file,
+        a backend to resume that another fit wrote, a warm start of another model.
     """
+    from bayesbrdf.inference import sampling
+
     t0 = time.perf_counter()
     name = table.name
     check_options(options, spec)
-    fingerprint = _fingerprint(table, spec, options) if options.backend else None
+    if heldout is not None:
+        heldout = _cell_mask(heldout, "heldout")
+    if warm is not None and options.resume:
+        raise BadInput("warm= and resume=True exclude each other: the chains carry the start")
+    fingerprint = _fingerprint(table, spec, options, heldout) if options.backend else None
     if options.resume and fingerprint is not None:
-        from bayesbrdf.inference.sampling import check_resumable
-
-        check_resumable(str(options.backend), fingerprint)  # before any work
+        sampling.check_resumable(str(options.backend), fingerprint)  # before any work
     with stage(progress, "derivative test", f"on {name}"):
         reduced = reduce_table(table)
         _check_channels(reduced, name)
@@ -447,9 +533,27 @@ def fit_table(
         ih, id_ = scene.cells[:, 0], scene.cells[:, 1]
     else:  # check_options refused it already
         raise BadInput(f"scene={options.scene!r}: valid: {', '.join(SCENES)}")
+    if warm is not None and warm.spec != spec:
+        raise BadInput(f"warm start is a fit of {warm.spec.name}, this fit is of {spec.name}")
     plan = compile_plan(spec, scene, eps=reduced.eps)
     names = (*plan.parameter_names, "sigma0")
     priors = _priors(names, spec, options.priors)
+    walkers = default_walkers(len(names), options.walkers)
+    shape = (options.ensembles, walkers, len(names))
+    record = None
+    if options.resume:  # the sampler's settings too, and the stored MAP: before the MAP search
+        settings = sampling.resume_settings(
+            seed=options.seed, shape=shape, moves=options.moves, pilot=DEFAULT_PILOT
+        )
+        sampling.check_resumable(str(options.backend), fingerprint or {}, settings=settings)
+        record = sampling.read_start_record(str(options.backend))
+    warm_walkers = None if warm is None else warm.final_walkers
+    if warm is not None and (warm_walkers is None or warm_walkers.shape != shape):
+        got = None if warm_walkers is None else warm_walkers.shape
+        raise BadInput(f"warm start has walkers of shape {got}; this fit needs {shape}")
+    full_data = data
+    if heldout is not None:
+        data = replace(data, mask=data.mask & ~heldout[ih, id_][:, None])
     if data.n_obs < 10 * len(names):
         raise BadInput(
             f"{name}: only {data.n_obs} valid observations for {len(names)} parameters of "
@@ -462,7 +566,8 @@ def fit_table(
         )
     dominance = None
     if options.det_prior_weight > 0 and spec.diffraction is not None and options.scene != "raw":
-        dominance = DominanceTerm(det, scene, eps=reduced.eps)
+        kept = det if heldout is None else replace(det, valid=det.valid & ~heldout[..., None])
+        dominance = DominanceTerm(kept, scene, eps=reduced.eps)
     post = LogPosterior(
         plan,
         priors,
@@ -474,47 +579,63 @@ def fit_table(
         mixture_prior=det.prior[ih, id_] if options.likelihood == "mixture" else None,
     )
 
-    from bayesbrdf.inference.sampling import sample_ensembles
-    from bayesbrdf.inference.start import ensemble_starts, find_map
+    from bayesbrdf.inference.start import MapResult, ensemble_starts, find_map
 
     # The MAP and the Laplace starts use the likelihood alone: with thousands of cells the
     # dominance term barely moves the mode, and leaving it out halves the cost of the search.
     post_map = replace_dominance(post, None)
     rng = np.random.default_rng(np.random.SeedSequence([options.seed, 1]))
     bounds = priors.sampler_bounds()
-    candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
-    if starts:
-        candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
-    free = spec.diffraction == "diffraction-free"
-    n_starts = options.n_map_starts_free if free else options.n_map_starts
     t_map = time.perf_counter()
-    # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal channel
-    # by channel: an optimum can lack one channel's lobe. On wavelength-inconsistent at noise
-    # 0.1, seeds 0-6, 4 starts reach the mode for 3 seeds, 4 starts with block restarts (one
-    # channel at a time) for 5, 16 starts for 4, 16 with block restarts for all 7.
-    with stage(
-        progress, "MAP", f"of {spec.name}: {n_starts} starts from {len(candidates)} candidates"
-    ):
-        best = find_map(
-            post_map,
-            candidates,
-            bounds=bounds,
-            n_starts=n_starts,
-            blocks=_channel_blocks(names) if free else (),
+    if record is not None:  # resuming: the chains carry on, the MAP is the one stored with them
+        best = MapResult(
+            z=record["map_z"],
+            log_post=float(record["map_log_post"]),
+            optima=record["map_z"][None],
+            optima_log_post=np.array([float(record["map_log_post"])]),
+            n_evaluations=0,
         )
+        walker_starts = record["walker_starts"]
+        if progress is not None:
+            progress(f"MAP: skipped, resuming the chains in {options.backend}")
+    elif warm is not None and warm.map_z is not None and warm_walkers is not None:
+        with stage(progress, "MAP", f"of {spec.name}: polishing the warm start's MAP"):
+            best = find_map(post_map, warm.map_z[None], bounds=bounds, n_starts=1)
+        walker_starts = _warm_walkers(post_map, warm_walkers, best.z)
+    else:
+        candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
+        if starts:
+            candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
+        free = spec.diffraction == "diffraction-free"
+        n_starts = options.n_map_starts_free if free else options.n_map_starts
+        # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal
+        # channel by channel: an optimum can lack one channel's lobe. On
+        # wavelength-inconsistent at noise 0.1, seeds 0-6, 4 starts reach the mode for 3 seeds,
+        # 4 starts with block restarts (one channel at a time) for 5, 16 starts for 4, 16 with
+        # block restarts for all 7.
+        with stage(
+            progress, "MAP", f"of {spec.name}: {n_starts} starts from {len(candidates)} candidates"
+        ):
+            best = find_map(
+                post_map,
+                candidates,
+                bounds=bounds,
+                n_starts=n_starts,
+                blocks=_channel_blocks(names) if free else (),
+            )
+        walker_starts = ensemble_starts(
+            post_map, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds,
+            rng=rng,
+        )  # fmt: skip
     map_s = time.perf_counter() - t_map
-    walkers = default_walkers(len(names), options.walkers)
-    walker_starts = ensemble_starts(
-        post_map, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds, rng=rng
-    )
-    sampling = stage(
+    sampling_stage = stage(
         progress,
         "sampling",
         f"{options.ensembles} ensembles x {walkers} walkers, up to {options.max_steps} steps "
         f"({options.moves} moves)",
     )
-    with sampling:
-        result = sample_ensembles(
+    with sampling_stage:
+        result = sampling.sample_ensembles(
             post,
             walker_starts,
             seed=options.seed,
@@ -531,6 +652,11 @@ def fit_table(
             pilot=DEFAULT_PILOT,
             noise=_noise_hint(priors, data),
             fingerprint=fingerprint,
+            start_record={
+                "map_z": best.z,
+                "map_log_post": np.asarray(best.log_post),
+                "walker_starts": walker_starts,
+            },
         )
     with stage(progress, "building the run", "(pointwise log likelihood for LOO)"):
         run = _assemble(
@@ -552,7 +678,49 @@ def fit_table(
             cells=(ih, id_),
         )
     wall = time.perf_counter() - t0
-    return FitOutput(run=run, spec=spec, dettest=det, reduced=reduced, map_s=map_s, wall_s=wall)
+    point, channel = np.nonzero(full_data.mask)
+    return FitOutput(
+        run=run,
+        spec=spec,
+        dettest=det,
+        reduced=reduced,
+        map_s=map_s,
+        wall_s=wall,
+        heldout=heldout,
+        map_z=best.z,
+        final_walkers=result.chains[:, -1].reshape(shape),
+        _scoring=LogPosterior(
+            plan,
+            priors,
+            full_data,
+            likelihood=options.likelihood,
+            nu=options.nu,
+            mixture_prior=post.mixture_prior,
+        ),  # fmt: skip
+        _obs=np.column_stack([ih[point], id_[point], point, channel]),
+    )
+
+
+def _cell_mask(cells, name: str) -> np.ndarray:
+    """A (θh, θd) cell mask checked: (90, 90) bool."""
+    a = np.asarray(cells)
+    if a.shape != (N_THETA_H, N_THETA_D) or a.dtype != bool:
+        raise BadInput(
+            f"{name} must be a ({N_THETA_H}, {N_THETA_D}) boolean mask over (theta_h, theta_d) "
+            f"cells, got {a.dtype} of shape {a.shape}"
+        )
+    return a
+
+
+def _warm_walkers(post, walkers: np.ndarray, z_map: np.ndarray) -> np.ndarray:
+    """A warm start's walkers; any without a finite log posterior here moves next to the MAP."""
+    k, w, p = walkers.shape
+    flat = np.array(walkers, dtype=float).reshape(-1, p)
+    bad = ~np.isfinite(post(flat))
+    if bad.any():  # a tiny ball, so that the ensemble's moves stay non-degenerate
+        rng = np.random.default_rng(0)
+        flat[bad] = z_map + 1e-6 * rng.standard_normal((int(bad.sum()), p))
+    return flat.reshape(k, w, p)
 
 
 def _assemble(

@@ -60,6 +60,7 @@ __all__ = [
     "read_run",
     "run_info",
     "summarize",
+    "thinned_indices",
     "write_run",
 ]
 
@@ -165,7 +166,7 @@ def _dataset(variables: Mapping[str, Any], what: str) -> "xarray.Dataset":
     return xr.Dataset(data_vars)
 
 
-def _thinned_indices(n_total: int, n_max: int) -> np.ndarray:
+def thinned_indices(n_total: int, n_max: int) -> np.ndarray:
     """At most ``n_max`` distinct indices evenly spaced over ``range(n_total)``."""
     n = min(n_total, n_max)
     return np.unique(np.linspace(0, n_total - 1, n).round().astype(int))
@@ -286,7 +287,7 @@ def build_run(
     if not np.all(np.isfinite(y.values)):
         raise WorkFailed(f"observed {obs_name!r} has NaN or infinite values")
 
-    idx = _thinned_indices(flat.shape[0], max_loo_draws)
+    idx = thinned_indices(flat.shape[0], max_loo_draws)
     ll = np.asarray(log_likelihood_fn(flat[idx]), dtype=float)
     if ll.shape != (idx.size, y.size):
         raise ValueError(

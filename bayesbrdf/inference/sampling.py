@@ -44,7 +44,9 @@ in memory and written once per chunk (the stock backend reopens the file at ever
 measured 15 ms per step and ensemble for 32 walkers in 12 dimensions), in the stock layout:
 ``emcee.backends.HDFBackend(path, name="ensemble_0", read_only=True)`` reads the file. A run
 killed mid-chunk resumes from the last complete chunk. Without ``resume`` an existing backend
-file is replaced.
+file is replaced. A new backend also stores the run's *start record* (group ``start``: the MAP
+and the walkers' starting points), so that a resumed fit skips its MAP search
+(:func:`read_start_record`).
 
 Bad input (wrong shapes, starts outside the support, a foreign backend file) raises
 :class:`~bayesbrdf.core.errors.BadInput`; a ``log_prob`` that returns NaN or +inf during the run
@@ -83,6 +85,8 @@ __all__ = [
     "MOVES",
     "SamplingResult",
     "check_resumable",
+    "read_start_record",
+    "resume_settings",
     "sample_ensembles",
 ]
 
@@ -93,6 +97,8 @@ BACKEND_MARKER = "bayesbrdf_sampling"
 _BACKEND_FORMAT = 1
 #: Prefix of the attributes that say what posterior a backend's chains are of.
 _FINGERPRINT = "fingerprint_"
+#: Group of a backend holding the start record (the MAP and the walkers' starts).
+_START = "start"
 
 
 @dataclass
@@ -266,31 +272,16 @@ def _open_backends(
     moves: str,
     pilot: int,
     fingerprint: Mapping[str, str] | None = None,
+    start_record: Mapping[str, np.ndarray] | None = None,
 ) -> list:
     """One emcee HDFBackend per ensemble, in one file (module docstring)."""
     import h5py
 
     path = Path(path)
     fingerprint = dict(fingerprint or {})
-    k_ens, n_walk, n_dim = shape
-    expected = {"seed": seed, "n_ensembles": k_ens, "n_walkers": n_walk, "n_dim": n_dim}
-    if moves == "surrogate":
-        expected["pilot"] = pilot
+    expected = _settings(seed=seed, shape=shape, moves=moves, pilot=pilot)
     if resume:
-        attrs = _backend_attrs(path)
-        for key, value in expected.items():
-            if int(attrs.get(key, -1)) != value:
-                raise BadInput(
-                    f"cannot resume from {path}: it was written with {key} = "
-                    f"{attrs.get(key)}, this run has {key} = {value}; use the same settings"
-                )
-        _check_fingerprint(path, attrs, fingerprint)
-        written = str(attrs.get("moves", "de-stretch"))
-        if written != moves:
-            raise BadInput(
-                f"cannot resume from {path}: it was written with moves = {written}, this run "
-                f"has moves = {moves}; use the same settings"
-            )
+        check_resumable(path, fingerprint, settings=expected)
     else:
         if not path.parent.is_dir():
             raise BadInput(f"backend directory {path.parent} does not exist; create it first")
@@ -303,8 +294,10 @@ def _open_backends(
                     f.attrs[key] = value
                 for name, text in fingerprint.items():
                     f.attrs[f"{_FINGERPRINT}{name}"] = text
+                for name, array in (start_record or {}).items():
+                    f.create_dataset(f"{_START}/{name}", data=np.asarray(array))
     backend_class = _buffered_backend_class()
-    return [backend_class(str(path), name=f"ensemble_{k}") for k in range(k_ens)]
+    return [backend_class(str(path), name=f"ensemble_{k}") for k in range(shape[0])]
 
 
 def _check_fingerprint(path: Path, attrs: Mapping, fingerprint: Mapping[str, str]) -> None:
@@ -319,8 +312,27 @@ def _check_fingerprint(path: Path, attrs: Mapping, fingerprint: Mapping[str, str
             )
 
 
-def check_resumable(path: str | Path, fingerprint: Mapping[str, str]) -> None:
-    """Refuse, before any work, to resume chains written for another posterior.
+def _settings(
+    *, seed: int, shape: tuple[int, int, int], moves: str, pilot: int
+) -> dict[str, int | str]:
+    """The sampler settings a backend records and a resumed run must repeat."""
+    k_ens, n_walk, n_dim = shape
+    settings: dict[str, int | str] = {
+        "seed": int(seed), "n_ensembles": k_ens, "n_walkers": n_walk, "n_dim": n_dim,
+        "moves": moves,
+    }  # fmt: skip
+    if moves == "surrogate":
+        settings["pilot"] = int(pilot)
+    return settings
+
+
+def check_resumable(
+    path: str | Path,
+    fingerprint: Mapping[str, str],
+    *,
+    settings: Mapping[str, int | str] | None = None,
+) -> None:
+    """Refuse, before any work, to resume chains written for another posterior or sampler.
 
     Parameters
     ----------
@@ -329,6 +341,9 @@ def check_resumable(path: str | Path, fingerprint: Mapping[str, str]) -> None:
     fingerprint : mapping of str to str
         What the chains must be of (e.g. the source's SHA-256, the model, the priors), as
         :func:`sample_ensembles` stores it when it creates the backend.
+    settings : mapping, optional
+        The sampler settings to repeat: ``seed``, ``n_ensembles``, ``n_walkers``, ``n_dim``,
+        ``moves`` (and ``pilot`` with surrogate moves), as :func:`resume_settings` gives them.
 
     Raises
     ------
@@ -337,7 +352,47 @@ def check_resumable(path: str | Path, fingerprint: Mapping[str, str]) -> None:
         written before fingerprints were stored has none, and is refused too).
     """
     path = Path(path)
-    _check_fingerprint(path, _backend_attrs(path), fingerprint)
+    attrs = _backend_attrs(path)
+    for key, value in (settings or {}).items():
+        written = attrs.get(key, "de-stretch" if key == "moves" else None)
+        written = written.decode() if isinstance(written, bytes) else written
+        same = str(written) == value if isinstance(value, str) else _as_int(written) == value
+        if not same:
+            raise BadInput(
+                f"cannot resume from {path}: it was written with {key} = {written}, this run "
+                f"has {key} = {value}; use the same settings"
+            )
+    _check_fingerprint(path, attrs, fingerprint)
+
+
+def resume_settings(
+    *, seed: int, shape: tuple[int, int, int], moves: str, pilot: int = DEFAULT_PILOT
+) -> dict[str, int | str]:
+    """The settings :func:`check_resumable` compares, for ``shape`` = (K, W, P) walkers."""
+    return _settings(seed=seed, shape=shape, moves=moves, pilot=pilot)
+
+
+def _as_int(value) -> int | None:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def read_start_record(path: str | Path) -> dict[str, np.ndarray] | None:
+    """The start record a backend was created with (its ``start`` group), or None.
+
+    None for a backend written before start records were stored (the fit then searches its
+    MAP again). The file must be a readable bayesbrdf backend (:func:`check_resumable`).
+    """
+    import h5py
+
+    path = Path(path)
+    _backend_attrs(path)
+    with h5py.File(path, "r") as f:
+        if _START not in f:
+            return None
+        return {name: np.asarray(ds[()]) for name, ds in f[_START].items()}
 
 
 def _backend_attrs(path: Path) -> dict:
@@ -487,6 +542,7 @@ def sample_ensembles(
     pilot: int = DEFAULT_PILOT,
     noise: tuple[int, float] | None = None,
     fingerprint: Mapping[str, str] | None = None,
+    start_record: Mapping[str, np.ndarray] | None = None,
 ) -> SamplingResult:
     """Run K emcee ensembles in chunks until converged or ``max_steps``.
 
@@ -530,6 +586,9 @@ def sample_ensembles(
     fingerprint : mapping of str to str, optional
         With ``backend``: what the chains are of (the source, the model, the priors, ...),
         stored in a new backend and required equal to resume one (:func:`check_resumable`).
+    start_record : mapping of str to numpy.ndarray, optional
+        With a new ``backend``: arrays stored in its ``start`` group (e.g. the MAP), read back
+        by :func:`read_start_record` when the run is resumed.
 
     Returns
     -------
@@ -576,7 +635,7 @@ def sample_ensembles(
     if backend is not None:
         backends = _open_backends(
             backend, resume=resume, seed=int(seed), shape=starts.shape, chunk=chunk, moves=moves,
-            pilot=pilot, fingerprint=fingerprint,
+            pilot=pilot, fingerprint=fingerprint, start_record=start_record,
         )  # fmt: skip
     samplers, transitions = [], []
     children = np.random.SeedSequence(int(seed)).spawn(k_ens)

@@ -274,3 +274,28 @@ def test_an_interrupted_fit_says_where_its_chains_are_and_resumes(tmp_path):
     )
     assert again.returncode == 0, again.stderr
     assert (tmp_path / "r.nc").exists()
+
+
+def test_resume_skips_the_map_and_checks_the_sampler_settings_before_it(
+    tmp_path, capsys, monkeypatch
+):
+    from bayesbrdf.inference import start
+
+    base = ["fit", "synthetic:metal-no-diffraction", *CHEAP, "--seed", "5", "--json"]
+    h5 = tmp_path / "chains.h5"
+    assert _run(capsys, [*base, "--max-steps", "20", "--backend", str(h5),
+                         "--out", str(tmp_path / "a.nc")])[0] == 0  # fmt: skip
+
+    def no_map(*args, **kwargs):
+        raise AssertionError("the MAP was searched again")
+
+    monkeypatch.setattr(start, "find_map", no_map)
+    before = h5.read_bytes()
+    code, _, err = _run(capsys, [*base, "--seed", "6", "--max-steps", "40", "--backend", str(h5),
+                                 "--resume", "--out", str(tmp_path / "b.nc")])  # fmt: skip
+    assert code == 2 and "written with seed = 5, this run has seed = 6" in _one_error_line(err)
+    assert h5.read_bytes() == before and not (tmp_path / "b.nc").exists()
+    code, _, err = _run(capsys, [*base, "--max-steps", "40", "--backend", str(h5), "--resume",
+                                 "--out", str(tmp_path / "c.nc")])  # fmt: skip
+    assert code == 0, err
+    assert "MAP: skipped, resuming the chains in" in err

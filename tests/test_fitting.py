@@ -1,0 +1,99 @@
+"""fitting.fit_table: held-out cells, warm starts and their scoring (for cross-validation)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bayesbrdf.core.errors import BadInput
+from bayesbrdf.evaluation.plan import ReducedScene, compile_plan
+from bayesbrdf.fitting import FitOptions, fit_table, with_quick
+from bayesbrdf.io.sources import open_source
+from bayesbrdf.physics.model import ModelSpec
+
+CHEAP = dict(
+    walkers=20, ensembles=2, chunk=20, max_steps=40, det_prior_weight=0.0, seed=3,
+    n_candidates=50, n_map_starts=1,
+)  # fmt: skip
+SPEC = ModelSpec.parse("lambert+ggx")
+
+
+@pytest.fixture(scope="module")
+def table():
+    return open_source("synthetic:metal-no-diffraction")
+
+
+@pytest.fixture(scope="module")
+def full(table):
+    return fit_table(table, SPEC, replace(with_quick(FitOptions()), **CHEAP))
+
+
+def _block(full) -> np.ndarray:
+    """A contiguous block of cells that holds observations: θh bins 0-9, θd bins 20-39."""
+    cells = np.zeros((90, 90), dtype=bool)
+    cells[0:10, 20:40] = True
+    assert cells[full.obs_cells()[:, 0], full.obs_cells()[:, 1]].sum() > 30
+    return cells
+
+
+def test_held_out_cells_leave_the_likelihood_and_are_scored_afterwards(table, full, monkeypatch):
+    from bayesbrdf.inference import sampling, start
+
+    heldout = _block(full)
+    seen = {}
+    real = sampling.sample_ensembles
+
+    def spy(post, starts, **kwargs):
+        seen["starts"] = np.array(starts)
+        return real(post, starts, **kwargs)
+
+    def no_laplace(*args, **kwargs):
+        raise AssertionError("a warm start must not draw Laplace starts")
+
+    monkeypatch.setattr(sampling, "sample_ensembles", spy)
+    monkeypatch.setattr(start, "ensemble_starts", no_laplace)
+    fold = fit_table(
+        table, SPEC, replace(with_quick(FitOptions()), **CHEAP), heldout=heldout, warm=full
+    )
+    # the ensembles started from the full fit's last walkers
+    np.testing.assert_array_equal(seen["starts"], full.final_walkers)
+    cells = full.obs_cells()
+    n_out = int(heldout[cells[:, 0], cells[:, 1]].sum())
+    assert fold.run["log_likelihood"]["y"].shape[-1] == cells.shape[0] - n_out
+    np.testing.assert_array_equal(fold.obs_cells(), cells)
+
+    ll = fold.pointwise_log_likelihood(heldout)
+    n_draws = fold.run["log_likelihood"]["y"].shape[1]
+    assert ll.shape == (1, n_draws, n_out) and np.all(np.isfinite(ll))
+    # Oracle: the Gaussian density of each held-out observation, from the plan's ρ at the same
+    # (thinned) posterior draws, written out here.
+    from bayesbrdf.inference.results import MAX_LOO_DRAWS, thinned_indices
+
+    post = fold.run["posterior"]
+    names = (*SPEC.parameter_names, "sigma0")
+    x = np.stack([post[n].values.reshape(-1) for n in names], axis=1)
+    x = x[thinned_indices(x.shape[0], MAX_LOO_DRAWS)]
+    scene = ReducedScene(fold.reduced)
+    rho = compile_plan(SPEC, scene, eps=fold.reduced.eps).evaluate(x[:, :-1])
+    ih, id_ = scene.cells[:, 0], scene.cells[:, 1]
+    mask = fold.reduced.valid[ih, id_] & scene.channel_mask
+    p, c = np.nonzero(mask)
+    pick = heldout[ih[p], id_[p]]
+    p, c = p[pick], c[pick]
+    y = fold.reduced.y[ih[p], id_[p], c]
+    s2 = x[:, -1:] ** 2 + fold.reduced.sigma_y[ih[p], id_[p], c] ** 2
+    r = y - np.log(rho[:, p, c] + fold.reduced.eps)
+    expected = -0.5 * (r**2 / s2 + np.log(2 * np.pi * s2))
+    np.testing.assert_allclose(ll[0], expected, rtol=1e-9, atol=1e-9)
+    # the kept cells' likelihood does not see the held-out data: scoring them is not free
+    assert ll.mean() < fold.pointwise_log_likelihood(~heldout).mean() + 5.0
+
+
+def test_bad_held_out_masks_and_warm_starts_are_refused(table, full):
+    opts = replace(with_quick(FitOptions()), **CHEAP)
+    with pytest.raises(BadInput, match=r"heldout must be a \(90, 90\) boolean mask"):
+        fit_table(table, SPEC, opts, heldout=np.zeros((90, 89), dtype=bool))
+    with pytest.raises(BadInput, match="warm start is a fit of lambert\\+ggx"):
+        fit_table(table, ModelSpec.parse("lambert+beckmann"), opts, warm=full)
+    with pytest.raises(BadInput, match="walkers of shape"):
+        fit_table(table, SPEC, replace(opts, walkers=22), warm=full)
