@@ -5,7 +5,8 @@ presets' physical ranges) with fresh noise, once with the dominance prior (β = 
 without (β = 0), with default (full-convergence) settings, and writes
 
 - results/calibration.csv: one row per dataset x β x physical parameter (truth, posterior
-  mean, sd, 94 % HDI, inside, converged, wall time);
+  mean, sd, 94 % HDI, inside, converged, wall time, and the commit of the code that computed
+  it — empty for rows computed before the column existed);
 - results/dominance_prior.csv: per β and parameter, HDI coverage, mean posterior sd, mean
   |error| / truth, and mean |error| / sd.
 
@@ -34,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesbrdf.core.atomic import atomic_path
+from bayesbrdf.core.versions import git_commit
 from bayesbrdf.fitting import FitOptions, fit_table, run_summary, with_quick
 from bayesbrdf.inference.moves import MOVE_SETS
 from bayesbrdf.io.synthetic import table_from_truth
@@ -43,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL = "lambert+ggx+diffraction"
 FIELDS = [
     "dataset", "beta", "parameter", "truth", "mean", "sd", "hdi_low", "hdi_high", "inside",
-    "converged", "n_steps", "wall_s",
+    "converged", "n_steps", "wall_s", "commit",
 ]  # fmt: skip
 
 
@@ -77,6 +79,7 @@ def fit_one(i: int, beta: float, quick: bool, moves: str = "de-stretch") -> list
     t0 = time.perf_counter()
     out = fit_table(table, ModelSpec.from_dict(truth), options)
     summary = run_summary(out.run)
+    commit = git_commit(short=True)
     rows = []
     for name, value in truth["parameters"].items():
         p = summary["parameters"][name]
@@ -86,7 +89,7 @@ def fit_one(i: int, beta: float, quick: bool, moves: str = "de-stretch") -> list
                 "mean": p["mean"], "sd": p["sd"], "hdi_low": p["hdi_low"],
                 "hdi_high": p["hdi_high"], "inside": int(p["hdi_low"] <= value <= p["hdi_high"]),
                 "converged": int(summary["converged"]), "n_steps": summary["n_steps"],
-                "wall_s": round(time.perf_counter() - t0, 1),
+                "wall_s": round(time.perf_counter() - t0, 1), "commit": commit,
             }
         )  # fmt: skip
     return rows
@@ -103,7 +106,7 @@ def read_rows(path: Path) -> list[dict]:
 def write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
     """Write rows atomically."""
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
+        w = csv.DictWriter(f, fieldnames=fields, restval="")
         w.writeheader()
         w.writerows(rows)
 

@@ -84,6 +84,31 @@ def _append(path: Path, rows: list, preset: str) -> None:
         w.writerows(old)
 
 
+def test_a_calibration_row_is_reproduced_by_the_current_code():
+    """Refit dataset 0 (β = 1) now and compare with its committed row: the CSV is not just read.
+
+    Two converged fits of the same data agree to Monte Carlo error (bulk ESS ≥ 400: the MCSE of
+    a mean is ≤ sd/20, of the difference of two ≤ sd/14), so the posterior means may differ by
+    at most 0.5 sd (7 MCSE) and the sds by 25 % (a sd's relative MCSE at ESS 400 is ~3.5 %).
+    """
+    import calibration
+
+    rows = [
+        r
+        for r in calibration.read_rows(ROOT / "results" / "calibration.csv")
+        if int(r["dataset"]) == 0 and float(r["beta"]) == 1.0
+    ]
+    assert rows and all(int(r["converged"]) for r in rows)
+    new = {r["parameter"]: r for r in calibration.fit_one(0, 1.0, quick=False)}
+    assert all(r["converged"] for r in new.values())
+    for old in rows:
+        now = new[old["parameter"]]
+        sd = float(old["sd"])
+        assert now["truth"] == pytest.approx(float(old["truth"]), rel=1e-12)
+        assert abs(now["mean"] - float(old["mean"])) <= 0.5 * sd, old["parameter"]
+        assert now["sd"] == pytest.approx(sd, rel=0.25), old["parameter"]
+
+
 def test_calibration_with_and_without_the_dominance_prior():
     import calibration
 
