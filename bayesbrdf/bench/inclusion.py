@@ -48,6 +48,7 @@ __all__ = [
     "PRIOR_GRID",
     "WAYS",
     "bench_inclusion",
+    "count_key",
     "draw_material",
     "operating_point",
     "roc",
@@ -132,11 +133,12 @@ def _counts(table: BRDFTable) -> dict[str, int]:
     for p in PRIOR_GRID:
         strong = (det.valid & (det.prior > p)).any(axis=-1)
         for d in DELTA_GRID:
-            out[_key(p, d)] = int((strong & (det.delta > d)).sum())
+            out[count_key(p, d)] = int((strong & (det.delta > d)).sum())
     return out
 
 
-def _key(p: float, d: float) -> str:
+def count_key(p: float, d: float) -> str:
+    """The CSV column of the count for π > p and Δ > d."""
     return f"n_pi{p:g}_delta{d:g}"
 
 
@@ -173,7 +175,7 @@ def operating_point(rows: Sequence[dict], max_fpr: float = MAX_FPR) -> dict[str,
     best: dict[str, Any] | None = None
     for p in PRIOR_GRID:
         for d in DELTA_GRID:
-            key = _key(p, d)
+            key = count_key(p, d)
             pos = np.array([r[key] for r in rows if r["class"] == "lobe"])
             neg = {w: np.array([r[key] for r in rows if r["class"] == "none" and r["way"] == w])
                    for w in WAYS}  # fmt: skip
@@ -201,7 +203,7 @@ def _rule_now(rows: Sequence[dict]) -> dict[str, Any]:
     """TPR and FPR per way of the rule as the code has it today."""
     from bayesbrdf.dettest.derivatives import AUTO_MIN_CELLS, AUTO_MIN_DELTA, AUTO_MIN_PRIOR
 
-    key = _key(AUTO_MIN_PRIOR, AUTO_MIN_DELTA)
+    key = count_key(AUTO_MIN_PRIOR, AUTO_MIN_DELTA)
     rate = {
         cls: {
             w: float(np.mean([r[key] >= AUTO_MIN_CELLS for r in rows
@@ -262,7 +264,7 @@ def bench_inclusion(
                 row["commit"] = commit
                 rows.append(row)
                 if log is not None:
-                    log(f"{i} {cls} {way}: {row[_key(0.9, 0.3)]} cells")
+                    log(f"{i} {cls} {way}: {row[count_key(0.9, 0.3)]} cells")
                 if path is not None:
                     _write(path, rows)
     rows = [r for r in rows if int(r["index"]) < n]
@@ -283,7 +285,7 @@ def bench_inclusion(
 def _write(path: Path, rows: list[dict]) -> None:
     import csv
 
-    keys = ["index", "class", "way", *(_key(p, d) for p in PRIOR_GRID for d in DELTA_GRID)]
+    keys = ["index", "class", "way", *(count_key(p, d) for p in PRIOR_GRID for d in DELTA_GRID)]
     keys += ["alpha", "noise", "psd_A", "commit"]
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys, restval="")
@@ -291,20 +293,3 @@ def _write(path: Path, rows: list[dict]) -> None:
         for r in sorted(rows, key=lambda r: (int(r["index"]), r["way"], r["class"])):
             w.writerow({k: (int(v) if k.startswith("n_") or k == "index" else v)
                         for k, v in r.items()})  # fmt: skip
-
-
-def roc_points(rows: Sequence[dict], prior_min: float, delta_min: float) -> dict[str, Any]:
-    """(fpr, tpr) of one candidate's count rule over all thresholds, pooled and per way."""
-    key = _key(prior_min, delta_min)
-    pos = np.array([r[key] for r in rows if r["class"] == "lobe"])
-    curves = {}
-    for w in (None, *WAYS):
-        neg = np.array([r[key] for r in rows if r["class"] == "none" and w in (None, r["way"])])
-        p = (
-            pos
-            if w is None
-            else np.array([r[key] for r in rows if r["class"] == "lobe" and r["way"] == w])
-        )
-        _, tpr, fpr = roc(p, neg)
-        curves["pooled" if w is None else w] = (fpr, tpr)
-    return curves

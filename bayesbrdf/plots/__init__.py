@@ -3,7 +3,7 @@
 Domain figures (hand-written matplotlib, a :class:`matplotlib.figure.Figure`; ``fig=`` or
 ``ax=`` draws into one you give): :func:`plot_dettest`, :func:`plot_dettest_prior`,
 :func:`plot_prior_curves`, :func:`plot_ppc`, :func:`plot_spheres`, :func:`plot_wavelength`,
-:func:`plot_accuracy_fronts`, :func:`plot_likelihood_bench`.
+:func:`plot_accuracy_fronts`, :func:`plot_likelihood_bench`, :func:`plot_inclusion_roc`.
 
 Generic posterior plots (arviz-plots, a ``PlotCollection``; ``plot_collection=`` draws into
 one), grouped by ensemble where chains are compared (:func:`by_ensemble`): :func:`plot_trace`,
@@ -15,7 +15,7 @@ Importing this package loads neither matplotlib nor arviz: each function imports
 """
 
 from bayesbrdf.plots._style import parameter_label, save_figure
-from bayesbrdf.plots.bench import plot_accuracy_fronts, plot_likelihood_bench
+from bayesbrdf.plots.bench import plot_accuracy_fronts, plot_inclusion_roc, plot_likelihood_bench
 from bayesbrdf.plots.dettest import plot_dettest, plot_dettest_prior, plot_prior_curves
 from bayesbrdf.plots.posterior import (
     by_ensemble,
@@ -39,6 +39,7 @@ __all__ = [
     "plot_dettest_prior",
     "plot_ess",
     "plot_forest",
+    "plot_inclusion_roc",
     "plot_likelihood_bench",
     "plot_marginals",
     "plot_pair",

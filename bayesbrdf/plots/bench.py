@@ -1,4 +1,4 @@
-"""Benchmark figures: accuracy against wall time per knob, and the likelihood's cost."""
+"""Benchmark figures: accuracy against time per knob, the likelihood's cost, the inclusion ROC."""
 
 from collections.abc import Mapping
 
@@ -6,7 +6,7 @@ import numpy as np
 
 from bayesbrdf.plots._style import label_1_2_5, new_figure
 
-__all__ = ["plot_accuracy_fronts", "plot_likelihood_bench"]
+__all__ = ["plot_accuracy_fronts", "plot_inclusion_roc", "plot_likelihood_bench"]
 
 #: (column, axis label, scale); rows without ``pred_error_knob`` use their ``pred_error``.
 _FRONT_METRICS = (
@@ -223,4 +223,59 @@ def plot_likelihood_bench(result, *, ax=None):
         f"{m.get('threads', '?')} threads, load {m.get('load_average', float('nan')):.1f}",
         fontsize=10,
     )
+    return fig
+
+
+def plot_inclusion_roc(rows, rules: Mapping[str, Mapping], *, fig=None):
+    """ROC of the §4 inclusion rule, one panel per rule, one curve per generation way.
+
+    Each curve is the count rule ``n cells ≥ t`` of that panel's (π_min, Δ_min) over every
+    threshold t, with the lobe and no-lobe materials of one generation way (the pooled curve
+    in black); the rule's own threshold is marked on each curve, and the 5 % false-positive
+    line is dashed.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        Rows of :func:`bayesbrdf.bench.inclusion.bench_inclusion`'s CSV.
+    rules : mapping of str to mapping
+        Panel title -> a rule with ``prior_min``, ``delta_min``, ``min_cells`` (e.g. the
+        benchmark's ``operating_point`` and ``rule_now``).
+    fig : matplotlib.figure.Figure or matplotlib.figure.SubFigure, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure or matplotlib.figure.SubFigure
+    """
+    from bayesbrdf.bench.inclusion import MAX_FPR, WAYS, count_key, roc
+
+    fig = new_figure(fig, 4.2 * len(rules), 4.0)
+    axes = np.atleast_1d(fig.subplots(1, len(rules), sharey=True))
+    for ax, (title, rule) in zip(axes, rules.items(), strict=True):
+        key = count_key(rule["prior_min"], rule["delta_min"])
+        for way in (None, *WAYS):
+
+            def scores(cls: str, way=way, key=key) -> np.ndarray:
+                return np.array(
+                    [float(r[key]) for r in rows
+                     if r["class"] == cls and way in (None, r["way"])]
+                )  # fmt: skip
+
+            t, tpr, fpr = roc(scores("lobe"), scores("none"))
+            style = {"color": "k", "lw": 2.0} if way is None else {"lw": 1.2}
+            (line,) = ax.step(fpr, tpr, where="post", label=way or "pooled", **style)
+            i = int(np.searchsorted(t, rule["min_cells"]))
+            i = min(i, t.size - 1)
+            ax.plot(fpr[i], tpr[i], "o", color=line.get_color(), ms=5)
+        ax.axvline(MAX_FPR, color="0.5", ls="--", lw=0.8)
+        ax.set_title(
+            f"{title}: π > {rule['prior_min']:g}, Δ > {rule['delta_min']:g}, "
+            f"≥ {rule['min_cells']} cells",
+            fontsize=9,
+        )
+        ax.set_xlabel("false-positive rate (materials without a lobe)")
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_ylim(-0.02, 1.02)
+    axes[0].set_ylabel("true-positive rate (materials with a lobe)")
+    axes[-1].legend(fontsize=8, loc="lower right")
     return fig
