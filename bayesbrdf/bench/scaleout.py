@@ -492,7 +492,8 @@ def bench_scaleout(
         size: ``workers``, ``wall_s``, ``tasks_per_hour``, ``done``, ``failed``,
         ``task_wall_s`` (sum of the tasks' own wall times, from ``batch.json``),
         ``workers_used`` (distinct worker processes that ran a task), ``loadavg_before``,
-        ``loadavg_max``, ``loadavg_mean``, ``other_cpu_fraction``, ``out``), ``ratio``
+        ``loadavg_max``, ``loadavg_mean``, ``other_cpu_fraction``, ``scheduler`` (its address),
+        ``out``), ``ratio``
         (tasks/hour of the last run over the first's; None with one run), ``same_summaries``
         (every run's ``summary.csv`` identical: the numbers do not depend on the cluster) and
         ``command`` (the batch command line of the first run).
@@ -546,6 +547,7 @@ def bench_scaleout(
             if log is not None:
                 log(f"scaleout: batch of {len(sources)} source(s) on {n} worker(s)")
             run = _run_batch(argv, env, cluster, folder / "batch.log")
+            address = cluster.address
         if run["returncode"] not in (0, 1):
             raise RuntimeError(
                 f"scaleout: the batch on {n} worker(s) exited with {run['returncode']}; see "
@@ -567,6 +569,7 @@ def bench_scaleout(
             ),
             **{k: run[k] for k in ("loadavg_before", "loadavg_max", "loadavg_mean")},
             "other_cpu_fraction": run["other_cpu_fraction"],
+            "scheduler": address,
             "out": str(runs),
         }
         result["runs"].append(entry)
