@@ -7,7 +7,10 @@ defaults, and every setting is fitted (:func:`bayesbrdf.fitting.fit_table`) once
   ``K=4``, ``K=8``, ``K=16``; ``tabulated``; ``all-bins``.
 - ``spectral`` (default ``effective``): ``effective``; ``centroids`` (one wavelength per
   channel, at the band weights' centroids instead of the default Stiles & Burch primaries);
-  ``bands:9``, ``bands:41``, ``bands:81``.
+  ``quadrature:2``, ``quadrature:3``, ``quadrature:4`` (per-channel Gauss nodes of the channel
+  weights, :func:`bayesbrdf.physics.spectral.quadrature_rule`); ``bands:9``, ``bands:41``,
+  ``bands:81``. Any ``quadrature:N`` or ``bands:N`` of
+  :func:`~bayesbrdf.physics.model.parse_spectral` is accepted as a value.
 - ``data`` (default ``reduced``, the φd-reduced grid): ``raw:0.5%``, ``raw:1%``, ``raw:2%``,
   ``raw:5%`` (raw-bin subsamples, ``FitOptions(scene="raw")``: σ0-only noise model, no
   dominance prior).
@@ -41,6 +44,10 @@ Every fit uses the same fixed budget (:class:`Budget`): E ensembles of W walkers
 stops early), and the MAP search of ``fit --quick``. The default configuration is fitted once
 per seed and appears in every knob's front. A default is *on the front* of its knob when no
 setting of that knob is both faster and more accurate (:func:`fronts`, per error measure).
+
+A knob may name its values: ``knobs=["spectral=effective,quadrature:3,bands:81"]`` (on the
+command line ``--knob spectral=effective,quadrature:3,bands:81``) sweeps exactly those (and
+the default), in either mode.
 
 Quick mode (:data:`QUICK_VALUES`, :data:`QUICK_BUDGET`) sweeps two values per knob with one
 seed, a tiny MCMC budget (10 steps) and a short MAP search that is also offered the truth as
@@ -136,7 +143,16 @@ QUICK_BUDGET = Budget(
 #: Values of each knob in the full sweep (``mcmc``: walkers per ensemble).
 FULL_VALUES: dict[str, tuple[str, ...]] = {
     "phi_d": ("K=1", "K=2", "K=4", "K=8", "K=16", "tabulated", "all-bins"),
-    "spectral": ("effective", "centroids", "bands:9", "bands:41", "bands:81"),
+    "spectral": (
+        "effective",
+        "centroids",
+        "quadrature:2",
+        "quadrature:3",
+        "quadrature:4",
+        "bands:9",
+        "bands:41",
+        "bands:81",
+    ),
     "data": ("reduced", "raw:0.5%", "raw:1%", "raw:2%", "raw:5%"),
     "mcmc": ("26", "32", "64", "128"),
 }
@@ -164,7 +180,7 @@ class Setting:
     K : int
         Quadrature points.
     spectral : str
-        ``effective`` or ``bands:N``.
+        ``effective``, ``quadrature:N`` or ``bands:N``.
     centroids : bool
         Effective wavelengths at the band weights' centroids instead of the default ones.
     raw_fraction : float or None
@@ -198,6 +214,8 @@ class Setting:
         cost = {"tabulated": 1.0, "all-bins": 10.0}.get(self.phi_mode, 1.0 + self.K / 16)
         if self.spectral.startswith("bands:"):
             cost *= 1.0 + int(self.spectral.split(":")[1]) / 9
+        elif self.spectral.startswith("quadrature:"):  # 3N terms against effective's 3
+            cost *= 1.0 + (int(self.spectral.split(":")[1]) - 1) / 4
         if self.raw_fraction is not None:
             cost *= 0.5 + self.raw_fraction * 10
         return cost * (self.walkers or budget.walkers) / budget.walkers
@@ -216,10 +234,10 @@ def parse_setting(knob: str, value: str) -> Setting:
             return Setting(knob, value)
         if value == "centroids":
             return Setting(knob, value, centroids=True)
-        if value.startswith("bands:"):
+        if value.startswith(("bands:", "quadrature:")):
             from bayesbrdf.physics.model import parse_spectral
 
-            parse_spectral(value)
+            parse_spectral(value)  # BadInput for an unknown N
             return Setting(knob, value, spectral=value)
     elif knob == "data":
         if value == "reduced":
@@ -448,6 +466,25 @@ def fronts(
     return out
 
 
+def _split_knobs(entries: Sequence[str]) -> tuple[tuple[str, ...], dict[str, tuple[str, ...]]]:
+    """Knob names and the values named by ``knob=v1,v2`` entries (BadInput for unknown knobs)."""
+    knobs: list[str] = []
+    named: dict[str, tuple[str, ...]] = {}
+    for entry in entries:
+        knob, sep, rest = str(entry).partition("=")
+        knob = knob.strip()
+        if knob not in KNOBS:
+            raise BadInput(f"unknown knob {knob!r}; knobs: {', '.join(KNOBS)}")
+        if sep:
+            vals = tuple(v.strip() for v in rest.split(",") if v.strip())
+            if not vals:
+                raise BadInput(f"--knob {entry!r}: no values after '='; e.g. {knob}=a,b")
+            named[knob] = tuple(dict.fromkeys(named.get(knob, ()) + vals))
+        if knob not in knobs:
+            knobs.append(knob)
+    return tuple(knobs), named
+
+
 def _settings(values: Mapping[str, Sequence[str]], knobs: Sequence[str]) -> list[Setting]:
     return [parse_setting(k, v) for k in knobs for v in values[k]]
 
@@ -472,7 +509,8 @@ def bench_accuracy(
     budget : Budget, optional
         Overrides the mode's budget.
     knobs : sequence of str, optional
-        Sweep only these knobs (default all of :data:`KNOBS`).
+        Sweep only these knobs (default all of :data:`KNOBS`). An entry ``"knob=v1,v2,..."``
+        also names the knob's values (as ``values`` does).
     values : mapping, optional
         Knob -> value labels, overriding the mode's values (the default value is added).
     first_seed : int
@@ -498,11 +536,8 @@ def bench_accuracy(
     budget = budget or (QUICK_BUDGET if quick else FULL_BUDGET)
     if min(budget.ensembles - 1, budget.walkers, budget.max_steps, budget.seeds) < 1:
         raise BadInput("the budget needs >= 2 ensembles, and walkers, steps and seeds >= 1")
-    knobs = tuple(knobs or KNOBS)
-    unknown = [k for k in knobs if k not in KNOBS]
-    if unknown:
-        raise BadInput(f"unknown knob {unknown[0]!r}; knobs: {', '.join(KNOBS)}")
-    values = dict(QUICK_VALUES if quick else FULL_VALUES) | dict(values or {})
+    knobs, named = _split_knobs(knobs or KNOBS)
+    values = dict(QUICK_VALUES if quick else FULL_VALUES) | named | dict(values or {})
     defaults = _defaults(budget)
     for k in knobs:  # the default is part of every front
         dv = str(budget.walkers) if k == "mcmc" else defaults[k]

@@ -68,6 +68,21 @@ def test_spectral_error_against_the_1nm_reference_falls_with_the_number_of_bands
     assert errors[-1] < 1e-4
 
 
+def test_spectral_quadrature_reaches_the_1nm_reference_with_a_few_nodes(exact):
+    """Per-channel Gauss nodes: bands:81's error (2.2e-5) with 2 nodes, 1e-7 with 3."""
+    grid, reduced = exact
+    ref = reduced_reference(grid, reduced)
+
+    def error(spectral):
+        rho, scene, mask = _prediction(reduced, spectral=spectral)
+        return prediction_error(rho, ref[scene.cells[:, 0], scene.cells[:, 1]], mask)
+
+    errors = [error(f"quadrature:{n}") for n in (1, 2, 3, 4)]  # measured 9e-3 ... 4e-9
+    assert all(a > 10 * b for a, b in zip(errors, errors[1:], strict=False)), errors
+    assert errors[1] < error("bands:41")  # 2.8e-5 against 9.3e-5
+    assert errors[2] < 0.1 * error("bands:81") and errors[2] < 1e-6
+
+
 def test_phi_error_against_the_all_bins_mean_falls_as_K_grows(exact):
     _, reduced = exact
     ref, _, mask = _prediction(reduced, phi_mode="all-bins")
@@ -138,14 +153,29 @@ def test_fronts_flag_a_faster_and_more_accurate_setting():
 
 
 def test_bad_knob_values_are_bad_input(capsys):
-    for knob, value in (("phi_d", "K=0"), ("spectral", "bands:7"), ("data", "raw:0%"),
-                        ("mcmc", "many"), ("nope", "1")):  # fmt: skip
+    for knob, value in (("phi_d", "K=0"), ("spectral", "bands:7"), ("spectral", "quadrature:7"),
+                        ("data", "raw:0%"), ("mcmc", "many"), ("nope", "1")):  # fmt: skip
         with pytest.raises(BadInput):
             parse_setting(knob, value)
     assert main(["bench", "accuracy", "--knob", "nope"]) == 2
     assert main(["bench", "accuracy", "--max-steps", "0"]) == 2
+    assert main(["bench", "accuracy", "--knob", "spectral=effective,quadrature:9"]) == 2
+    assert main(["bench", "accuracy", "--knob", "spectral="]) == 2
     err = capsys.readouterr().err
-    assert err.count("bayesbrdf: error:") == 2 and len(err.strip().splitlines()) == 2
+    assert err.count("bayesbrdf: error:") == 4 and len(err.strip().splitlines()) == 4
+    assert "quadrature:9" in err
+
+
+def test_quadrature_settings_and_named_knob_values():
+    from bayesbrdf.bench.accuracy import FULL_BUDGET, FULL_VALUES, _split_knobs
+
+    s = parse_setting("spectral", "quadrature:3")
+    assert s.spectral == "quadrature:3" and not s.centroids
+    assert s.config(FULL_BUDGET) != parse_setting("spectral", "effective").config(FULL_BUDGET)
+    assert {"quadrature:2", "quadrature:3", "quadrature:4"} <= set(FULL_VALUES["spectral"])
+    knobs, named = _split_knobs(["spectral=effective, quadrature:2,bands:81", "mcmc", "spectral"])
+    assert knobs == ("spectral", "mcmc")
+    assert named == {"spectral": ("effective", "quadrature:2", "bands:81")}
 
 
 def test_quick_accuracy_benchmark_produces_every_column(tmp_path, capsys):
