@@ -57,6 +57,7 @@ import numpy as np
 
 from bayesbrdf.core.errors import BadInput, WorkFailed
 from bayesbrdf.core.table import BRDFTable
+from bayesbrdf.cv import DEFAULT_K, FOLD_STEPS, block_paired_difference, block_se, check_k
 from bayesbrdf.dettest.derivatives import (
     AUTO_MIN_CELLS,
     AUTO_MIN_DELTA,
@@ -72,14 +73,22 @@ from bayesbrdf.physics.spectral import spectral_nodes
 
 __all__ = [
     "CI_PROB",
+    "CV_METHODS",
     "DSE_FACTOR",
     "EFFECT_OF",
+    "GRAZING_DEG",
     "HYPOTHESES",
+    "MAX_RMS_Z_DIFFRACTION",
     "PAIRS",
     "QUICK_MAX_STEPS",
+    "REGIONS",
+    "SPECULAR_PEAK_DEG",
+    "SUMMARY_FORMAT",
     "VERDICTS",
     "FigureData",
+    "ResidualMap",
     "WavelengthResult",
+    "check_wavelength_options",
     "compare_hypotheses",
     "decide",
     "diffraction_cells",
@@ -93,7 +102,11 @@ __all__ = [
     "paired_difference",
     "predicted_ratios",
     "ratio_summary",
+    "region_masks",
+    "residual_map",
+    "residual_summary",
     "wavelength_test",
+    "with_specular",
 ]
 
 HYPOTHESES = ("H_lambda", "H_0", "H_free")
@@ -112,6 +125,30 @@ CI_PROB = 0.94
 QUICK_MAX_STEPS = 60
 #: The pairs reported in ``delta``, as (a, b) for ``a - b``.
 PAIRS = (("H_lambda", "H_0"), ("H_free", "H_lambda"), ("H_free", "H_0"))
+#: ``cv=`` of :func:`wavelength_test`: ``auto`` (PSIS where every Pareto k is reliable for all
+#: three hypotheses, blocked K-fold otherwise), ``psis`` or ``kfold`` (:mod:`bayesbrdf.cv`).
+CV_METHODS = ("auto", "psis", "kfold")
+#: Format of the summary document: 2 added ``cv``, ``kfold``, ``cv_reliable``, the block
+#: standard errors (``se_block``, ``dse_block``, ``dse_pointwise``; ``se``/``dse`` are now the
+#: larger of the block and pointwise ones), ``elpd_diffraction``, ``delta_diffraction``,
+#: ``residuals`` and the ``model-inadequate`` reason.
+SUMMARY_FORMAT = 2
+#: The specular-peak region: θh below this (degrees). With the MERL θh mapping (90° (i/90)²)
+#: that is the first 30 θh rows; it holds a GGX lobe down to half its peak for α up to ~0.27
+#: (half maximum at θh ≈ 0.64 α).
+SPECULAR_PEAK_DEG = 10.0
+#: The grazing region: θd above this (degrees), up to the reduction's θd cut.
+GRAZING_DEG = 70.0
+#: The residual regions, in the order cells are assigned to them: a (cell, channel) belongs to
+#: the first that claims it.
+REGIONS = ("diffraction", "specular", "grazing", "rest")
+#: ``model-inadequate`` when the best hypothesis's rms standardized residual over the
+#: diffraction-shaped cells exceeds this. Provisional (issue #20 item 4 will calibrate it):
+#: a standardized residual of a correct model has rms ≈ 1, and on the well-specified quick
+#: synthetic fits measured (module docstring of :func:`residual_summary`) the rms stays
+#: within 0.9–1.2; 2 means the lobe's misfit on the cells that carry the question is twice
+#: the noise the fit itself admits.
+MAX_RMS_Z_DIFFRACTION = 2.0
 _RGB = ("R", "G", "B")
 _CURVE_DRAWS = 400
 
@@ -168,6 +205,98 @@ def hypothesis_specs(base: ModelSpec) -> dict[str, ModelSpec]:
         )
         out[h] = spec
     return out
+
+
+def with_specular(base: ModelSpec, specular: str | None) -> ModelSpec:
+    """``base`` with its specular lobe replaced by ``specular`` (issue #19 item 6).
+
+    Parameters
+    ----------
+    base : ModelSpec
+        The base model of the three hypotheses.
+    specular : str or None
+        One of :data:`bayesbrdf.physics.model.SPECULAR_EFFECTS` (read at call time), or None
+        to keep ``base``'s. A base without a specular lobe gains one after ``lambert``.
+
+    Returns
+    -------
+    ModelSpec
+
+    Raises
+    ------
+    BadInput
+        For a name that is not a specular effect of this version.
+
+    Examples
+    --------
+    >>> with_specular(ModelSpec.parse("lambert+ggx"), "beckmann").name
+    'lambert+beckmann'
+    """
+    from bayesbrdf.physics import model
+
+    if specular is None:
+        return base
+    valid = tuple(model.SPECULAR_EFFECTS)
+    if specular not in valid:
+        raise BadInput(f"specular={specular!r}: not a specular lobe; valid: {', '.join(valid)}")
+    effects = [e for e in base.effects if e not in valid]
+    at = 1 if effects and effects[0] == "lambert" else 0
+    effects.insert(at, specular)
+    return ModelSpec.parse(
+        "+".join(effects),
+        fresnel=base.fresnel,
+        masking=base.masking,
+        channel_amplitudes=base.channel_amplitudes,
+        spectral=base.spectral,
+        wavelengths=base.wavelengths,
+        metal=base.metal,
+        free_ks=base.free_ks,
+        free_wavelengths=base.free_wavelengths,
+    )
+
+
+def check_wavelength_options(
+    options: FitOptions, *, cv: str = "auto", k: int = DEFAULT_K, fold_steps: float = FOLD_STEPS
+) -> None:
+    """Refuse, before any data are read, what the wavelength test cannot compare.
+
+    The mixture likelihood is refused. Its pointwise log-likelihood ``log(π_i N(y_i; m_diff)
+    + (1 − π_i) N(y_i; m_spec))`` carries π_i, the derivative test's prior computed from the
+    same data (y_i and its stencil neighbours). Cross-validation must score a held-out y_i with
+    a density that does not depend on y_i; with π_i in it, PSIS-LOO and K-fold both score the
+    data with weights made from themselves (and the density in y_i is no longer normalised).
+    Scoring only the Gaussian component with π fixed would not help: π_i would still be the
+    data's, and the component chosen by it is not the predictive density of the fitted model
+    either. So the three hypotheses are compared with ``normal`` or ``student-t`` only.
+
+    Parameters
+    ----------
+    options : FitOptions
+        The fits' settings.
+    cv : str
+        One of :data:`CV_METHODS`.
+    k : int
+        Folds for K-fold (checked unless ``cv="psis"``).
+    fold_steps : float
+        Share of the full fit's steps a fold samples, in (0, 1].
+
+    Raises
+    ------
+    BadInput
+        One line: what, and how to fix it.
+    """
+    if options.likelihood == "mixture":
+        raise BadInput(
+            "likelihood='mixture' cannot be cross-validated: its π comes from the same data's "
+            "derivative test, so LOO and K-fold would score the data with weights made from "
+            "themselves; use likelihood='normal' or 'student-t' for the wavelength test"
+        )
+    if cv not in CV_METHODS:
+        raise BadInput(f"cv={cv!r}: valid: {', '.join(CV_METHODS)}")
+    if cv != "psis":
+        check_k(k)
+    if not 0.0 < fold_steps <= 1.0:
+        raise BadInput(f"fold_steps={fold_steps!r}: must be in (0, 1]")
 
 
 def _psd_channels(spec: ModelSpec, params: Mapping[str, float]) -> dict[str, np.ndarray]:
@@ -259,29 +388,63 @@ def paired_difference(elpd_a: np.ndarray, elpd_b: np.ndarray) -> tuple[float, fl
     return float(d.sum()), float(math.sqrt(d.size) * d.std())
 
 
-def compare_hypotheses(elpd_i: Mapping[str, np.ndarray]) -> dict:
+def compare_hypotheses(
+    elpd_i: Mapping[str, np.ndarray],
+    groups: np.ndarray | None = None,
+    subset: np.ndarray | None = None,
+) -> dict:
     """ELPD with SE per hypothesis and the paired differences of :data:`PAIRS`.
 
     Parameters
     ----------
     elpd_i : mapping
         Hypothesis -> (n,) pointwise ELPD, every hypothesis of :data:`HYPOTHESES`.
+    groups : numpy.ndarray, optional
+        (n,) block label of each observation (:func:`bayesbrdf.cv.obs_blocks`): the SEs then
+        also come from block sums (:func:`bayesbrdf.cv.block_paired_difference`), and ``se``
+        and ``dse`` are the larger of the block and the pointwise ones, so that neither
+        correlated residuals inside a block nor a small block sample by chance makes a
+        difference look decisive.
+    subset : numpy.ndarray, optional
+        (n,) bool: compare over these observations only (e.g. the diffraction-shaped cells).
 
     Returns
     -------
     dict
         ``elpd`` -> hypothesis -> ``{elpd, se}`` (se = sqrt(n) std(elpd_i)) and ``delta`` ->
-        ``"A-B"`` -> ``{delta, dse}``.
+        ``"A-B"`` -> ``{delta, dse}``; with ``groups`` also ``se_pointwise``, ``se_block``,
+        ``dse_pointwise``, ``dse_block``; with ``subset``, ``n_obs``.
+
+    Raises
+    ------
+    ValueError
+        For an empty subset or unpaired arrays (:func:`paired_difference`).
     """
+    arrays = {h: np.asarray(elpd_i[h], dtype=float) for h in HYPOTHESES}
+    g = None if groups is None else np.asarray(groups)
+    if subset is not None:
+        keep = np.asarray(subset, dtype=bool)
+        arrays = {h: v[keep] for h, v in arrays.items()}
+        g = None if g is None else g[keep]
     elpd = {}
     for h in HYPOTHESES:
-        e = np.asarray(elpd_i[h], dtype=float)
-        elpd[h] = {"elpd": float(e.sum()), "se": float(math.sqrt(e.size) * e.std())}
+        e = arrays[h]
+        se = float(math.sqrt(e.size) * e.std()) if e.size else 0.0
+        elpd[h] = {"elpd": float(e.sum()), "se": se}
+        if g is not None:
+            se_b = block_se(e, g)
+            elpd[h].update(se=max(se, se_b), se_pointwise=se, se_block=se_b)
     delta = {}
     for a, b in PAIRS:
-        d, dse = paired_difference(elpd_i[a], elpd_i[b])
+        d, dse = paired_difference(arrays[a], arrays[b])
         delta[f"{a}-{b}"] = {"delta": d, "dse": dse}
-    return {"elpd": elpd, "delta": delta}
+        if g is not None:
+            _, dse_b = block_paired_difference(arrays[a], arrays[b], g)
+            delta[f"{a}-{b}"].update(dse=max(dse, dse_b), dse_pointwise=dse, dse_block=dse_b)
+    out: dict = {"elpd": elpd, "delta": delta}
+    if subset is not None:
+        out["n_obs"] = int(arrays[HYPOTHESES[0]].size)
+    return out
 
 
 def _diff(delta: Mapping[str, Mapping[str, float]], a: str, b: str) -> tuple[float, float]:
@@ -310,14 +473,18 @@ def decide(
     nested_below: Sequence[str] = (),
     factor: float = DSE_FACTOR,
     min_cells: int = AUTO_MIN_CELLS,
+    cv: str = "psis",
+    rms_diffraction: float | None = None,
+    max_rms: float = MAX_RMS_Z_DIFFRACTION,
 ) -> tuple[str, list[dict[str, str]]]:
     """The verdict of DESIGN §7, gated on the diagnostics, and the reasons for it.
 
     The ELPD comparison gives a verdict only where the diagnostics allow one: every
     hypothesis converged, a reliable LOO estimate for each, H_free not below a model it nests,
     a large enough diffraction-dominated region and, with free channel amplitudes, the PSD's
-    knee inside the observed f range. Otherwise the verdict is ``inconclusive`` and the
-    reasons say why, with what the ELPD alone would have said.
+    knee inside the observed f range, and a best hypothesis whose lobe fits the diffraction-shaped
+    cells (rms standardized residual there at most ``max_rms``). Otherwise the verdict is
+    ``inconclusive`` and the reasons say why, with what the ELPD alone would have said.
 
     Parameters
     ----------
@@ -333,8 +500,9 @@ def decide(
     converged : mapping, optional
         Hypothesis -> whether its chains passed the convergence rule; None: not checked.
     loo_reliable : mapping, optional
-        Hypothesis -> whether its PSIS-LOO estimate is reliable (every Pareto k at or below
-        the threshold); None: not checked.
+        Hypothesis -> whether its predictive estimate is reliable: by PSIS-LOO, every Pareto
+        k at or below the threshold; by K-fold, every fold's chains mixed
+        (:data:`bayesbrdf.cv.FOLD_MAX_RHAT`). None: not checked.
     nested_below : sequence of str
         Hypotheses nested in H_free that H_free scores clearly below
         (:func:`nesting_warnings`).
@@ -342,6 +510,13 @@ def decide(
         Decisive margin in paired standard errors.
     min_cells : int
         Smallest diffraction-dominated region that allows a definite verdict.
+    cv : {"psis", "kfold"}
+        Which estimate ``elpd`` and ``delta`` are (for the ``cv-unreliable`` message).
+    rms_diffraction : float or None
+        The best hypothesis's rms standardized residual over the diffraction-shaped cells
+        (:func:`residual_summary`); None: not checked.
+    max_rms : float
+        Largest ``rms_diffraction`` that counts as an adequate fit.
 
     Returns
     -------
@@ -349,9 +524,9 @@ def decide(
         ``(verdict, reasons)``: the verdict is one of :data:`VERDICTS`; each reason is a dict
         with a machine-readable ``code`` and a ``message``. The codes that make a verdict
         ``inconclusive`` are ``too-few-cells``, ``knee-not-observed``, ``not-converged:H``,
-        ``cv-unreliable:H`` and ``nesting-violated:H``; the last reason is always the ELPD
-        comparison, ``elpd`` (the verdict stands) or ``elpd-alone`` (gated), with the
-        ELPD's own verdict under ``verdict``.
+        ``cv-unreliable:H``, ``nesting-violated:H`` and ``model-inadequate``; the last reason
+        is always the ELPD comparison, ``elpd`` (the verdict stands) or ``elpd-alone``
+        (gated), with the ELPD's own verdict under ``verdict``.
 
     Examples
     --------
@@ -405,11 +580,15 @@ def decide(
             )
     for h in HYPOTHESES:
         if loo_reliable is not None and not loo_reliable[h]:
+            why = (
+                "its K-fold refits did not mix (a fold's nested R-hat above its threshold)"
+                if cv == "kfold"
+                else "its PSIS-LOO is unreliable (Pareto k above its threshold)"
+            )
             gates.append(
                 _reason(
                     f"cv-unreliable:{h}",
-                    f"{h}'s PSIS-LOO is unreliable (Pareto k above its threshold): its ELPD "
-                    "estimate cannot be trusted",
+                    f"{h}: {why}: its ELPD estimate cannot be trusted",
                 )
             )
     for h in nested_below:
@@ -418,6 +597,15 @@ def decide(
                 f"nesting-violated:{h}",
                 f"H_free, which nests {h}, scores below it beyond its extra parameters: its "
                 "chains missed its mode or LOO is off",
+            )
+        )
+    if rms_diffraction is not None and not rms_diffraction <= max_rms:
+        gates.append(
+            _reason(
+                "model-inadequate",
+                f"the best hypothesis ({best}) misfits the diffraction-shaped cells: rms "
+                f"standardized residual {rms_diffraction:.2f} there, above {max_rms:g}; the "
+                "ELPD then compares misfits, not wavelength laws",
             )
         )
     if near_best("H_lambda") and beats("H_lambda", "H_0"):
@@ -586,6 +774,154 @@ def _mean_wavelengths(fit: FitOutput) -> np.ndarray:
         for n in ("lambda_R_over_G", "lambda_B_over_G"):
             params[n] = float(np.mean(_draws(fit, n)))
     return channel_wavelengths(spec, params)
+
+
+# ---- residuals by region -----------------------------------------------------------------------
+
+
+def region_masks(det: DetTest) -> dict[str, np.ndarray]:
+    """(90, 90, 3) bool per region of :data:`REGIONS`: where each (cell, channel) belongs.
+
+    ``diffraction``: the diffraction-shaped cells of channel c (:func:`diffraction_cells`);
+    ``specular``: θh < :data:`SPECULAR_PEAK_DEG`; ``grazing``: θd > :data:`GRAZING_DEG`;
+    ``rest``: the others. A (cell, channel) goes to the first region that claims it, so the
+    regions partition the grid.
+    """
+    diff = diffraction_cells(det)
+    th = np.degrees(np.asarray(det.theta_h, dtype=float))[:, None, None]
+    td = np.degrees(np.asarray(det.theta_d, dtype=float))[None, :, None]
+    shape = diff.shape
+    spec = np.broadcast_to(th < SPECULAR_PEAK_DEG, shape) & ~diff
+    graz = np.broadcast_to(td > GRAZING_DEG, shape) & ~diff & ~spec
+    rest = ~(diff | spec | graz)
+    return {"diffraction": diff, "specular": spec, "grazing": graz, "rest": rest}
+
+
+def residual_summary(
+    z: np.ndarray, observed: np.ndarray, regions: Mapping[str, np.ndarray]
+) -> dict:
+    """Mean and rms standardized residual per region and channel (and all channels pooled).
+
+    Parameters
+    ----------
+    z : numpy.ndarray
+        (90, 90, 3) standardized residuals (NaN where nothing is observed), e.g.
+        :attr:`bayesbrdf.prediction.Predictive.z`.
+    observed : numpy.ndarray
+        (90, 90, 3) bool, where ``z`` exists.
+    regions : mapping
+        Region -> (90, 90, 3) bool (:func:`region_masks`).
+
+    Returns
+    -------
+    dict
+        Region -> ``{"R", "G", "B", "all"}`` -> ``{n, mean, rms}``; ``mean`` and ``rms`` are
+        None where the region has no observation in that channel.
+    """
+    z = np.asarray(z, dtype=float)
+    observed = np.asarray(observed, dtype=bool)
+    out: dict = {}
+    for name, mask in regions.items():
+        sel = np.asarray(mask, dtype=bool) & observed
+        row = {}
+        for c, ch in enumerate((*_RGB, "all")):
+            v = z[sel] if ch == "all" else z[..., c][sel[..., c]]
+            v = v[np.isfinite(v)]
+            row[ch] = {
+                "n": int(v.size),
+                "mean": float(v.mean()) if v.size else None,
+                "rms": float(np.sqrt(np.mean(v * v))) if v.size else None,
+            }
+        out[name] = row
+    return out
+
+
+@dataclass
+class ResidualMap:
+    """What :func:`bayesbrdf.plots.wavelength.plot_residual_map` draws for one hypothesis.
+
+    Attributes
+    ----------
+    name : str
+        Source name.
+    hypothesis : str
+        The hypothesis whose residuals these are (the best by ELPD).
+    theta_h, theta_d : numpy.ndarray
+        (90,) cell angles, radians.
+    z : numpy.ndarray
+        (90, 90, 3) standardized residual ``(y − m) / sqrt(E[σ0²] + s_noise²)`` with m the
+        posterior-mean model log ρ̄ (NaN where nothing is observed).
+    regions : dict
+        Region -> (90, 90, 3) bool (:func:`region_masks`).
+    summary : dict
+        :func:`residual_summary` of ``z``.
+    """
+
+    name: str
+    hypothesis: str
+    theta_h: np.ndarray
+    theta_d: np.ndarray
+    z: np.ndarray = field(repr=False)
+    regions: dict = field(repr=False)
+    summary: dict = field(repr=False)
+
+
+#: Posterior draws averaged into the posterior-mean model of the residuals.
+RESIDUAL_DRAWS = 32
+
+
+def residual_map(
+    fit: FitOutput, hypothesis: str, name: str, *, n_draws: int = RESIDUAL_DRAWS, seed: int = 0
+) -> ResidualMap:
+    """Standardized posterior predictive residuals of a fit, by region.
+
+    The residual of observation i is ``z_i = (y_i − m_i) / s_i`` with ``m_i`` the posterior
+    mean over ``n_draws`` draws of the model's ``log(ρ̄ + ε)`` and ``s_i = sqrt(E[σ0²] +
+    s_noise,i²)`` the predictive sd of the likelihood at the posterior mean of σ0²
+    (:func:`bayesbrdf.prediction.reduced_predictive`). For a correct model z has mean ≈ 0
+    and rms ≈ 1 in every region. σ0 is fitted to the residuals of all ~20,000 observations,
+    so a misfit spread everywhere raises σ0 and keeps the rms near 1; a misfit concentrated
+    on a few hundred diffraction-shaped cells leaves their rms well above 1 — which is what
+    ``model-inadequate`` looks for (:data:`MAX_RMS_Z_DIFFRACTION`).
+
+    Parameters
+    ----------
+    fit : FitOutput
+    hypothesis : str
+        Its name, for the figure.
+    name : str
+        The source.
+    n_draws : int
+        Posterior draws averaged.
+    seed : int
+        Seed of the draw selection.
+
+    Returns
+    -------
+    ResidualMap
+    """
+    from bayesbrdf.prediction import reduced_predictive
+
+    pred = reduced_predictive(fit.run, fit.reduced, n_draws=n_draws, seed=seed)
+    regions = region_masks(fit.dettest)
+    return ResidualMap(
+        name=name,
+        hypothesis=hypothesis,
+        theta_h=pred.theta_h,
+        theta_d=pred.theta_d,
+        z=pred.z,
+        regions=regions,
+        summary=residual_summary(pred.z, pred.observed, regions),
+    )
+
+
+def _obs_in(fit: FitOutput, mask: np.ndarray) -> np.ndarray:
+    """(n_obs,) bool: the run's observations whose (cell, channel) ``mask`` (90, 90, 3) holds."""
+    const = fit.run["constant_data"]
+    ih = np.asarray(const["cell_i_theta_h"].values, dtype=int)
+    id_ = np.asarray(const["cell_i_theta_d"].values, dtype=int)
+    ch = np.asarray(fit.run["observed_data"]["obs_channel"].values, dtype=int)
+    return np.asarray(mask, dtype=bool)[ih, id_, ch]
 
 
 # ---- ratios -------------------------------------------------------------------------------------
@@ -817,11 +1153,27 @@ class WavelengthResult:
         Hypothesis -> :class:`bayesbrdf.fitting.FitOutput`.
     figure : FigureData
         The data of figure 2(a).
+    residuals : dict
+        Hypothesis -> :class:`ResidualMap`.
+    residual : ResidualMap or None
+        The best hypothesis's (by the ELPD the verdict used), for the residual-map figure.
     """
 
     summary: dict
     fits: dict = field(repr=False)
     figure: FigureData = field(repr=False)
+    residuals: dict = field(default_factory=dict, repr=False)
+    residual: ResidualMap | None = field(default=None, repr=False)
+
+
+def _n_blocks_with_data(table: BRDFTable) -> int:
+    """Blocks (:data:`bayesbrdf.cv.BLOCK_SHAPE`) holding a cell with data, before any fit."""
+    from bayesbrdf.cv import n_blocks
+    from bayesbrdf.reduction import reduce_table
+
+    reduced = reduce_table(table)
+    cells = (np.asarray(reduced.valid) & np.asarray(reduced.bins).any(axis=2)).any(axis=2)
+    return n_blocks(cells)
 
 
 def wavelength_test(
@@ -831,15 +1183,28 @@ def wavelength_test(
     *,
     name: str | None = None,
     progress: Callable[[str], None] | None = None,
+    cv: str = "auto",
+    k: int = DEFAULT_K,
+    fold_steps: float = FOLD_STEPS,
 ) -> WavelengthResult:
-    """Fit H_λ, H_0 and H_free to one table, compare them by LOO and give the verdict.
+    """Fit H_λ, H_0 and H_free to one table, compare them by cross-validation, give the verdict.
+
+    Cross-validation (``cv``): ``psis`` is PSIS-LOO on each full fit; ``kfold`` is blocked
+    K-fold (:func:`bayesbrdf.cv.kfold`: K refits per hypothesis, each warm-started from its
+    full fit, the same folds for all three); ``auto`` is PSIS when every Pareto k of all three
+    is reliable and K-fold otherwise. Either way the paired differences' SEs come from the
+    sums over blocks of cells (:func:`compare_hypotheses` with ``groups``), and the ELPDs are
+    also compared over the diffraction-shaped cells alone (``delta_diffraction``, reported,
+    not used by the verdict). The best hypothesis's standardized residuals by region
+    (:func:`residual_map`) gate the verdict (``model-inadequate``).
 
     Parameters
     ----------
     table : BRDFTable
         The data.
     base : ModelSpec
-        Base model and options (:func:`hypothesis_specs`).
+        Base model and options (:func:`hypothesis_specs`; its specular lobe with
+        :func:`with_specular`).
     options : FitOptions, optional
         Sampling settings, the same for the three fits (default ``FitOptions()``).
     name : str, optional
@@ -847,6 +1212,12 @@ def wavelength_test(
     progress : callable, optional
         Told the stages of each fit, prefixed with its hypothesis
         (:func:`bayesbrdf.fitting.fit_table`).
+    cv : str
+        One of :data:`CV_METHODS`.
+    k : int
+        Number of folds for K-fold.
+    fold_steps : float
+        Share of a full fit's steps each fold samples (:func:`bayesbrdf.cv.fold_options`).
 
     Returns
     -------
@@ -855,21 +1226,26 @@ def wavelength_test(
     Raises
     ------
     BadInput
-        From :func:`hypothesis_specs` or the fits (empty channel, no valid derivative-test
-        cell, ...).
+        From :func:`check_wavelength_options` (the mixture likelihood, a bad ``cv`` or K,
+        more folds than blocks with data), :func:`hypothesis_specs` or the fits (empty
+        channel, no valid derivative-test cell, ...); all before any fit.
     WorkFailed
         When the three fits do not share their observations.
     """
+    from bayesbrdf.cv import BLOCK_SHAPE, kfold, obs_blocks
+    from bayesbrdf.inference.results import compute_loo, run_info
+
     t0 = time.perf_counter()
     options = FitOptions() if options is None else options
+    check_wavelength_options(options, cv=cv, k=k, fold_steps=fold_steps)
     name = name or table.provenance.get("source") or table.name
     specs = hypothesis_specs(base)
+    if cv != "psis":
+        check_k(k, _n_blocks_with_data(table))
     fits: dict[str, FitOutput] = {}
     maps: dict[str, dict] = {}
     wall: dict[str, float] = {}
     map_s: dict[str, float] = {}
-    from bayesbrdf.inference.results import compute_loo, run_info
-
     loo = {}
     for h in HYPOTHESES:
         starts = [map_parameters(maps[g], specs[g], specs[h]) for g in maps]
@@ -884,14 +1260,36 @@ def wavelength_test(
     sizes = {h: loo[h].elpd_i.size for h in HYPOTHESES}
     if len(set(sizes.values())) != 1:
         raise WorkFailed(f"the three fits have different observations ({sizes}); cannot pair")
-    cmp = compare_hypotheses({h: loo[h].elpd_i for h in HYPOTHESES})
+    loo_json = {h: _loo_json(loo[h]) for h in HYPOTHESES}
+    psis_ok = all(loo_json[h]["reliable"] for h in HYPOTHESES)
+    method = "psis" if cv == "psis" or (cv == "auto" and psis_ok) else "kfold"
+    groups = obs_blocks(fits["H_lambda"].obs_cells())
+    kf = {}
+    kfold_wall: dict[str, float] = {}
+    if method == "kfold":
+        for h in HYPOTHESES:
+            kf[h] = kfold(
+                table, fits[h], options, k=k, fold_steps=fold_steps,
+                progress=_prefixed(progress, f"{h} K-fold"),
+            )  # fmt: skip
+            kfold_wall[h] = kf[h].wall_s
+        elpd_i = {h: kf[h].elpd_i for h in HYPOTHESES}
+        cv_reliable = {h: kf[h].reliable for h in HYPOTHESES}
+    else:
+        elpd_i = {h: loo[h].elpd_i for h in HYPOTHESES}
+        cv_reliable = {h: loo_json[h]["reliable"] for h in HYPOTHESES}
+    cmp = compare_hypotheses(elpd_i, groups)
     det = fits["H_lambda"].dettest
+    in_diff = _obs_in(fits["H_lambda"], diffraction_cells(det))
+    cmp_diff = compare_hypotheses(elpd_i, groups, in_diff) if in_diff.any() else None
     n_cells = n_diffraction_cells(det)
     knee = None
     if base.channel_amplitudes == "free":
         knee = knee_check(fits, det)
     elpd_values = {h: v["elpd"] for h, v in cmp["elpd"].items()}
-    loo_json = {h: _loo_json(loo[h]) for h in HYPOTHESES}
+    best = max(HYPOTHESES, key=lambda h: elpd_values[h])
+    residuals = {h: residual_map(fits[h], h, name, seed=options.seed) for h in HYPOTHESES}
+    rms_diff = residuals[best].summary["diffraction"]["all"]["rms"]
     converged = {h: bool(run_info(fits[h].run)["sampling"]["converged"]) for h in HYPOTHESES}
     n_params = {h: len(fits[h].spec.parameter_names) for h in HYPOTHESES}
     verdict, reasons = decide(
@@ -900,8 +1298,10 @@ def wavelength_test(
         n_cells=n_cells,
         knee_in_range=None if knee is None else knee["in_range"],
         converged=converged,
-        loo_reliable={h: loo_json[h]["reliable"] for h in HYPOTHESES},
+        loo_reliable=cv_reliable,
         nested_below=nested_below(cmp["delta"], n_params),
+        cv=method,
+        rms_diffraction=rms_diff,
     )
     unreliable = [h for h in HYPOTHESES if not loo_json[h]["reliable"]]
     warnings = []
@@ -913,36 +1313,71 @@ def wavelength_test(
                 f"{loo_json[h]['n_high_k']} obs with k > 0.7)"
                 for h in unreliable
             )
+            + ("; compared by K-fold instead" if method == "kfold" else "")
+        )
+    if method == "kfold" and not all(cv_reliable.values()):
+        warnings.append(
+            "K-fold refits did not mix for "
+            + ", ".join(
+                f"{h} (worst fold nested R-hat {max(kf[h].fold_max_nested_rhat):.3f})"
+                for h in HYPOTHESES
+                if not cv_reliable[h]
+            )
         )
     ratios, wl_ratios = ratio_summary(fits)
     if not all(converged.values()):
         warnings.append("not converged: " + ", ".join(h for h in HYPOTHESES if not converged[h]))
     warnings.extend(nesting_warnings(cmp["delta"], n_params))
     summary = {
+        "format_version": SUMMARY_FORMAT,
         "source": name,
         "verdict": verdict,
         "elpd_verdict": reasons[-1]["verdict"],
         "reasons": reasons,
         "warnings": warnings,
+        "cv": {
+            "requested": cv,
+            "method": method,
+            "k": int(k) if method == "kfold" else None,
+            "block_shape": list(BLOCK_SHAPE),
+            "n_blocks": int(np.unique(groups).size),
+        },
         "elpd": cmp["elpd"],
         "delta": cmp["delta"],
+        "elpd_diffraction": None if cmp_diff is None else cmp_diff["elpd"],
+        "delta_diffraction": None if cmp_diff is None else cmp_diff["delta"],
+        "n_obs_diffraction": int(in_diff.sum()),
         "ratios": ratios,
         "wavelength_ratios": wl_ratios,
         "n_diffraction_cells": int(n_cells),
         "min_diffraction_cells": AUTO_MIN_CELLS,
         "knee": knee,
         "loo_reliable": {h: loo_json[h]["reliable"] for h in HYPOTHESES},
+        "cv_reliable": cv_reliable,
         "loo": loo_json,
+        "kfold": {h: kf[h].to_json() for h in HYPOTHESES} if kf else None,
+        "residuals": {h: residuals[h].summary for h in HYPOTHESES},
+        "residual_best": best,
+        "rms_z_diffraction": rms_diff,
+        "max_rms_z_diffraction": MAX_RMS_Z_DIFFRACTION,
+        "residual_standardization": (
+            f"(y - m) / sqrt(E[sigma0^2] + s_noise^2), m the posterior-mean model log rho over "
+            f"{RESIDUAL_DRAWS} draws"
+        ),
         "converged": converged,
         "hypotheses": {h: specs[h].name for h in HYPOTHESES},
+        "specular": specs["H_lambda"].specular,
         "model": base.to_dict(),
         "wavelengths": [float(v) for v in channel_wavelengths(specs["H_0"], {})],
         "seed": options.seed,
         "max_steps": options.max_steps,
         "fit_wall_s": wall,
+        "kfold_wall_s": kfold_wall or None,
         "map_s": map_s,
         "wall_s": time.perf_counter() - t0,
     }
     figure = figure_data(fits, verdict, name)
     summary["wall_s"] = time.perf_counter() - t0
-    return WavelengthResult(summary=summary, fits=fits, figure=figure)
+    return WavelengthResult(
+        summary=summary, fits=fits, figure=figure, residuals=residuals, residual=residuals[best]
+    )

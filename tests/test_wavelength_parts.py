@@ -449,3 +449,158 @@ def test_lobe_curves_match_the_physics(spectral, hyp):
         ok = x < 1.99
         expected = evaluate_components(spec, p, th[ok], 0.0, 0.0)["diffraction"][:, c]
         np.testing.assert_allclose(curves[0, c, ok], expected, rtol=1e-10)
+
+
+# ---- evidence by region, block SEs, the adequacy gate -------------------------------------------
+
+
+def test_region_masks_partition_the_grid_in_their_order():
+    from bayesbrdf.wavelength import GRAZING_DEG, REGIONS, SPECULAR_PEAK_DEG, region_masks
+
+    det = _fake_det(0.1, 1.2)
+    reg = region_masks(det)
+    assert tuple(reg) == REGIONS
+    total = sum(m.astype(int) for m in reg.values())
+    assert total.shape == (90, 90, 3) and np.all(total == 1)
+    th = np.degrees(det.theta_h)[:, None, None]
+    td = np.degrees(det.theta_d)[None, :, None]
+    diff = diffraction_cells(det)
+    np.testing.assert_array_equal(reg["diffraction"], diff)
+    np.testing.assert_array_equal(reg["specular"], (th < SPECULAR_PEAK_DEG) & ~diff)
+    np.testing.assert_array_equal(
+        reg["grazing"], (td > GRAZING_DEG) & ~diff & ~(th < SPECULAR_PEAK_DEG)
+    )
+    assert reg["specular"].any() and reg["grazing"].any() and reg["rest"].any()
+
+
+def test_residual_summary_finds_a_known_misfit():
+    """Unit-normal residuals everywhere, plus 3 on channel R's diffraction cells only."""
+    from bayesbrdf.wavelength import region_masks, residual_summary
+
+    det = _fake_det(0.1, 1.2)
+    reg = region_masks(det)
+    rng = np.random.default_rng(21)
+    z = rng.normal(size=(90, 90, 3))
+    z[..., 0][reg["diffraction"][..., 0]] += 3.0
+    observed = np.ones((90, 90, 3), dtype=bool)
+    observed[:, 85:] = False  # the θd cut: nothing observed there
+    z[~observed] = np.nan
+    s = residual_summary(z, observed, reg)
+    for region, mask in reg.items():
+        for c, ch in enumerate("RGB"):
+            v = z[..., c][mask[..., c] & observed[..., c]]
+            assert s[region][ch]["n"] == v.size
+            assert s[region][ch]["mean"] == pytest.approx(v.mean())
+            assert s[region][ch]["rms"] == pytest.approx(np.sqrt(np.mean(v**2)))
+        pooled = z[mask & observed]
+        assert s[region]["all"]["rms"] == pytest.approx(np.sqrt(np.mean(pooled**2)))
+    d = s["diffraction"]
+    assert d["R"]["mean"] == pytest.approx(3.0, abs=0.1)
+    assert d["R"]["rms"] == pytest.approx(math.sqrt(10.0), abs=0.15)
+    assert abs(d["G"]["mean"]) < 0.1 and d["G"]["rms"] == pytest.approx(1.0, abs=0.1)
+    for region in ("specular", "grazing", "rest"):
+        assert s[region]["R"]["rms"] == pytest.approx(1.0, abs=0.1)
+    empty = residual_summary(z, np.zeros_like(observed), reg)
+    assert empty["rest"]["all"] == {"n": 0, "mean": None, "rms": None}
+
+
+def test_model_inadequate_gates_the_verdict():
+    from bayesbrdf.wavelength import MAX_RMS_Z_DIFFRACTION
+
+    elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
+    ok = MAX_RMS_Z_DIFFRACTION * 0.99
+    assert decide(*_cmp(elpd), n_cells=500, rms_diffraction=ok)[0] == "consistent"
+    assert decide(*_cmp(elpd), n_cells=500, rms_diffraction=None)[0] == "consistent"
+    verdict, reasons = decide(*_cmp(elpd), n_cells=500, rms_diffraction=3.2)
+    assert verdict == "inconclusive"
+    assert [r["code"] for r in reasons] == ["model-inadequate", "elpd-alone"]
+    assert "3.20" in reasons[0]["message"] and reasons[-1]["verdict"] == "consistent"
+    assert decide(*_cmp(elpd), n_cells=500, rms_diffraction=3.2, max_rms=4.0)[0] == "consistent"
+    assert decide(*_cmp(elpd), n_cells=500, rms_diffraction=float("nan"))[0] == "inconclusive"
+
+
+def test_cv_unreliable_message_names_the_method():
+    elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
+    bad = {**ALL, "H_0": False}
+    _, reasons = decide(*_cmp(elpd), n_cells=500, loo_reliable=bad, cv="kfold")
+    assert reasons[0]["code"] == "cv-unreliable:H_0" and "K-fold" in reasons[0]["message"]
+    _, reasons = decide(*_cmp(elpd), n_cells=500, loo_reliable=bad)
+    assert "PSIS-LOO" in reasons[0]["message"]
+
+
+def test_compare_hypotheses_with_blocks_and_a_subset():
+    from bayesbrdf.cv import block_paired_difference, block_se
+
+    rng = np.random.default_rng(22)
+    n = 600
+    groups = np.repeat(np.arange(12), 50)
+    shared = np.repeat(rng.normal(0.0, 1.0, 12), 50)  # block-correlated difference
+    e = {"H_lambda": rng.normal(size=n) + shared, "H_0": rng.normal(size=n), "H_free": shared}
+    cmp = compare_hypotheses(e, groups)
+    for a, b in (("H_lambda", "H_0"), ("H_free", "H_lambda"), ("H_free", "H_0")):
+        v = cmp["delta"][f"{a}-{b}"]
+        d, dse_b = block_paired_difference(e[a], e[b], groups)
+        _, dse_p = paired_difference(e[a], e[b])
+        assert v["delta"] == pytest.approx(d)
+        assert (v["dse_block"], v["dse_pointwise"]) == pytest.approx((dse_b, dse_p))
+        assert v["dse"] == pytest.approx(max(dse_b, dse_p))
+    h = cmp["elpd"]["H_free"]
+    assert h["se_block"] == pytest.approx(block_se(e["H_free"], groups))
+    assert h["se"] == max(h["se_block"], h["se_pointwise"])
+    keep = groups < 6
+    sub = compare_hypotheses(e, groups, keep)
+    assert sub["n_obs"] == 300
+    assert sub["elpd"]["H_0"]["elpd"] == pytest.approx(e["H_0"][keep].sum())
+    d, dse_b = block_paired_difference(e["H_lambda"][keep], e["H_0"][keep], groups[keep])
+    assert sub["delta"]["H_lambda-H_0"]["dse_block"] == pytest.approx(dse_b)
+
+
+# ---- options: mixture likelihood, cv, specular --------------------------------------------------
+
+
+def test_mixture_likelihood_and_bad_cv_options_are_refused():
+    from bayesbrdf.fitting import FitOptions
+    from bayesbrdf.wavelength import check_wavelength_options
+
+    check_wavelength_options(FitOptions())
+    check_wavelength_options(FitOptions(likelihood="student-t"), cv="kfold", k=36)
+    for opts, kw, match in (
+        (FitOptions(likelihood="mixture"), {}, "mixture.*cannot be cross-validated"),
+        (FitOptions(likelihood="mixture"), {"cv": "psis"}, "mixture"),
+        (FitOptions(), {"cv": "loo"}, "valid: auto, psis, kfold"),
+        (FitOptions(), {"cv": "kfold", "k": 1}, "at least 2"),
+        (FitOptions(), {"cv": "auto", "k": 40}, "more folds than the 36 blocks"),
+        (FitOptions(), {"fold_steps": 1.5}, "fold_steps"),
+    ):
+        with pytest.raises(BadInput, match=match):
+            check_wavelength_options(opts, **kw)
+    check_wavelength_options(FitOptions(), cv="psis", k=1)  # K is not used by PSIS
+
+
+def test_mixture_is_refused_by_the_test_before_any_fit(monkeypatch):
+    import bayesbrdf.wavelength as wl
+    from bayesbrdf.fitting import FitOptions
+
+    monkeypatch.setattr(wl, "fit_table", lambda *a, **k: pytest.fail("fitted before the check"))
+    with pytest.raises(BadInput, match="mixture"):
+        wl.wavelength_test(None, BASE, FitOptions(likelihood="mixture"))
+
+
+@pytest.mark.parametrize("specular", ["ggx", "beckmann"])
+def test_with_specular_replaces_the_lobe_of_every_hypothesis(specular):
+    from bayesbrdf.physics.model import SPECULAR_EFFECTS
+    from bayesbrdf.wavelength import with_specular
+
+    base = ModelSpec.parse("lambert+ggx", channel_amplitudes="free")
+    spec = with_specular(base, specular)
+    assert spec.specular == specular and spec.channel_amplitudes == "free"
+    assert spec.name == f"lambert+{specular}"
+    for h, s in hypothesis_specs(spec).items():
+        assert s.specular == specular and s.diffraction == {
+            "H_lambda": "diffraction", "H_0": "diffraction-achromatic",
+            "H_free": "diffraction-free"}[h]  # fmt: skip
+    assert with_specular(base, None) is base
+    assert with_specular(ModelSpec.parse("lambert"), specular).name == f"lambert+{specular}"
+    assert specular in SPECULAR_EFFECTS
+    with pytest.raises(BadInput, match="valid: " + ", ".join(SPECULAR_EFFECTS)):
+        with_specular(base, "phong")

@@ -1,10 +1,14 @@
-"""The 2015 paper's figure 2(a): diffraction-dominated cells against f = x/λ and against x."""
+"""The wavelength test's figures: figure 2(a) and the residual map by region.
+
+Figure 2(a) of the 2015 paper: diffraction-dominated cells against f = x/λ and against x. The
+residual map: the best hypothesis's standardized residual over (θh, θd), regions outlined.
+"""
 
 import numpy as np
 
-from bayesbrdf.plots._style import as_list, label_1_2_5, new_figure
+from bayesbrdf.plots._style import CHANNELS, as_list, cell_mesh, label_1_2_5, new_figure
 
-__all__ = ["plot_wavelength"]
+__all__ = ["plot_residual_map", "plot_wavelength"]
 
 _CHANNEL_COLOURS = ("tab:red", "tab:green", "tab:blue")
 
@@ -76,4 +80,73 @@ def plot_wavelength(figures, *, fig=None):
         ax_f.set_title(f"{d.name}: against f (verdict {d.verdict}; {d.n_cells} cells)", fontsize=10)
         ax_x.set_title(f"{d.name}: the same cells against x", fontsize=10)
         ax_f.legend(fontsize=7, loc="lower left", markerscale=3)
+    return fig
+
+
+def plot_residual_map(residual, *, fig=None, z_max: float = 4.0):
+    """The best hypothesis's standardized residual over (θh, θd), with the regions outlined.
+
+    One panel per channel: ``z = (y − m) / sqrt(E[σ0²] + s_noise²)`` (m the posterior-mean
+    model, :func:`bayesbrdf.wavelength.residual_map`) on a diverging ramp from ``-z_max`` to
+    ``z_max``, unobserved cells grey. Outlined: the channel's diffraction-shaped cells
+    (black contour), the specular peak (θh below the dashed line) and the grazing region (θd
+    right of the dotted line). Each title gives the rms of z per region.
+
+    Parameters
+    ----------
+    residual : bayesbrdf.wavelength.ResidualMap
+        ``WavelengthResult.residual`` (or any of ``WavelengthResult.residuals``).
+    fig : matplotlib.figure.Figure or matplotlib.figure.SubFigure, optional
+        Draw into this figure; default a new one.
+    z_max : float
+        Colour range of z.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or matplotlib.figure.SubFigure
+        Three map panels (R, G, B) and a colour bar.
+
+    See Also
+    --------
+    bayesbrdf.wavelength_test : computes the map (``WavelengthResult.residual``).
+
+    Examples
+    --------
+    >>> result = bb.wavelength_test(table, "lambert+ggx")  # doctest: +SKIP
+    >>> fig = plot_residual_map(result.residual)  # doctest: +SKIP
+    """
+    from bayesbrdf.wavelength import GRAZING_DEG, SPECULAR_PEAK_DEG
+
+    fig = new_figure(fig, 16.0, 5.2)
+    axes = fig.subplots(1, 3, squeeze=False)[0]
+    d = residual
+    th_deg, td_deg = np.degrees(d.theta_h), np.degrees(d.theta_d)
+    mesh = None
+    for c, (ax, ch) in enumerate(zip(axes, CHANNELS, strict=True)):
+        z = d.z[..., c]
+        obs = np.isfinite(z)
+        mesh = cell_mesh(ax, d.theta_h, d.theta_d, z, obs, "RdBu_r", vmin=-z_max, vmax=z_max)
+        diff = d.regions["diffraction"][..., c]
+        if diff.any() and not diff.all():
+            ax.contour(td_deg, th_deg, diff.astype(float), levels=[0.5], colors="k",
+                       linewidths=0.9)  # fmt: skip
+        ax.axhline(SPECULAR_PEAK_DEG, color="k", lw=0.9, ls="--")
+        ax.axvline(GRAZING_DEG, color="k", lw=0.9, ls=":")
+        parts = []
+        for region, short in (("diffraction", "diffr"), ("specular", "peak"),
+                              ("grazing", "grazing"), ("rest", "rest")):  # fmt: skip
+            rms = d.summary[region][ch]["rms"]
+            parts.append(f"{short} {'-' if rms is None else format(rms, '.2f')}")
+        ax.set_title(f"{ch}: rms z  " + ", ".join(parts), fontsize=9)
+    ax0 = axes[0]
+    ax0.plot([], [], color="k", lw=0.9, label="diffraction-shaped cells")
+    ax0.plot(
+        [], [], color="k", lw=0.9, ls="--", label=f"specular peak: θh < {SPECULAR_PEAK_DEG:g}°"
+    )
+    ax0.plot([], [], color="k", lw=0.9, ls=":", label=f"grazing: θd > {GRAZING_DEG:g}°")
+    ax0.legend(fontsize=7, loc="lower left")
+    fig.colorbar(mesh, ax=list(axes), label="(y − m) / sqrt(σ0² + s_noise²)", extend="both")
+    fig.suptitle(
+        f"{d.name}: standardized residual of {d.hypothesis} (posterior-mean model)", fontsize=11
+    )
     return fig

@@ -2,7 +2,9 @@
 
 The presets' ELPD differences are tens of thousands, so quick fits (60 steps each) are decisive:
 ``metal-diffraction`` (H_λ true) must come out ``consistent`` and ``wavelength-inconsistent``
-(H_free true, b_R/b_G = 2, b_B/b_G = 0.5) ``inconsistent``.
+(H_free true, b_R/b_G = 2, b_B/b_G = 0.5) ``inconsistent``. The second is compared by blocked
+K-fold (``--cv kfold --folds 2``: two warm-started refits per hypothesis, the cheapest K-fold
+there is), the first by ``--cv auto``.
 """
 
 import contextlib
@@ -38,8 +40,9 @@ def consistent(tmp_path_factory):
 @pytest.fixture(scope="module")
 def inconsistent():
     code, out = _wavelength(
-        ["synthetic:wavelength-inconsistent", "--quick", "--seed", "2", "--json"]
-    )
+        ["synthetic:wavelength-inconsistent", "--quick", "--seed", "2", "--json", "--cv", "kfold",
+         "--folds", "2"]
+    )  # fmt: skip
     assert code == 0
     return json.loads(out)
 
@@ -51,7 +54,7 @@ def _gated_on_convergence(s: dict) -> None:
     assert any(c.startswith("not-converged:") for c in codes) and codes[-1] == "elpd-alone"
     for h in HYPS:
         assert (f"not-converged:{h}" in codes) == (not s["converged"][h])
-        assert (f"cv-unreliable:{h}" in codes) == (not s["loo_reliable"][h])
+        assert (f"cv-unreliable:{h}" in codes) == (not s["cv_reliable"][h])
 
 
 def test_metal_diffraction_is_consistent_by_elpd_and_gated(consistent):
@@ -69,18 +72,36 @@ def test_metal_diffraction_is_consistent_by_elpd_and_gated(consistent):
 def test_json_keys(consistent):
     s, png = consistent
     assert {"verdict", "elpd", "ratios", "delta", "n_diffraction_cells", "loo_reliable"} <= set(s)
+    assert s["format_version"] == 2
     assert "wall_s" in s and s["wall_s"] > 0
     for h in HYPS:
-        assert set(s["elpd"][h]) == {"elpd", "se"} and s["elpd"][h]["se"] > 0
+        e = s["elpd"][h]
+        assert set(e) == {"elpd", "se", "se_pointwise", "se_block"} and e["se"] > 0
+        assert e["se"] == max(e["se_pointwise"], e["se_block"])
         assert isinstance(s["loo_reliable"][h], bool)
     assert set(s["delta"]) == {"H_lambda-H_0", "H_free-H_lambda", "H_free-H_0"}
     for v in s["delta"].values():
-        assert set(v) == {"delta", "dse"}
+        assert set(v) == {"delta", "dse", "dse_pointwise", "dse_block"}
+        assert v["dse"] == max(v["dse_pointwise"], v["dse_block"])
+    # auto: PSIS where every Pareto k is reliable, K-fold otherwise
+    psis_ok = all(s["loo_reliable"].values())
+    assert s["cv"]["requested"] == "auto" and s["cv"]["method"] == ("psis" if psis_ok else "kfold")
+    # evidence by region: the diffraction-shaped cells' own comparison and residuals
+    assert s["n_obs_diffraction"] > 0 and set(s["delta_diffraction"]) == set(s["delta"])
+    best = s["residual_best"]
+    assert best == max(HYPS, key=lambda h: s["elpd"][h]["elpd"])
+    assert set(s["residuals"][best]) == {"diffraction", "specular", "grazing", "rest"}
+    rms = s["residuals"][best]["diffraction"]["all"]["rms"]
+    assert s["rms_z_diffraction"] == rms and 0.7 < rms < 1.5  # the true model: rms ≈ 1
+    n = sum(s["residuals"][best][r]["all"]["n"] for r in s["residuals"][best])
+    assert n == s["loo"][best]["n_obs"]  # the regions partition the observations
     # Paired differences agree with the ELPDs they come from.
     e = {h: s["elpd"][h]["elpd"] for h in HYPS}
     assert s["delta"]["H_free-H_0"]["delta"] == pytest.approx(e["H_free"] - e["H_0"], rel=1e-9)
     assert s["max_steps"] == 60 and s["plot"] == str(png)
     assert png.stat().st_size > 10_000
+    second = png.with_name("fig2a_residuals.png")
+    assert s["plot_residuals"] == str(second) and second.stat().st_size > 10_000
 
 
 def test_consistent_ratios_and_predictions(consistent):
@@ -97,8 +118,23 @@ def test_wavelength_inconsistent_is_inconsistent_by_elpd_and_gated(inconsistent)
     s = inconsistent
     _gated_on_convergence(s)
     assert s["elpd_verdict"] == "inconsistent", s["reasons"]
-    for pair in ("H_free-H_lambda", "H_free-H_0"):
-        assert s["delta"][pair]["delta"] > 10 * s["delta"][pair]["dse"]
+    for pair in ("H_free-H_lambda", "H_free-H_0"):  # decisive even with block-sum SEs
+        assert s["delta"][pair]["delta"] > 4 * s["delta"][pair]["dse"]
+
+
+def test_kfold_on_request(inconsistent):
+    """``--cv kfold --folds 2``: two refits per hypothesis, the same folds for all three."""
+    s = inconsistent
+    assert s["cv"] == {"requested": "kfold", "method": "kfold", "k": 2, "block_shape": [15, 15],
+                       "n_blocks": s["cv"]["n_blocks"]}  # fmt: skip
+    assert s["cv"]["n_blocks"] >= 30
+    for h in HYPS:
+        kf = s["kfold"][h]
+        assert kf["k"] == 2 and len(kf["fold_wall_s"]) == 2 and kf["n_obs"] == s["loo"][h]["n_obs"]
+        assert s["elpd"][h]["elpd"] == pytest.approx(kf["elpd"])  # the verdict's ELPD is K-fold's
+        assert s["cv_reliable"][h] == kf["reliable"]
+        # a fold (warm start, no MAP search) costs less than the full fit
+        assert max(kf["fold_wall_s"]) < s["fit_wall_s"][h]
     assert s["ratios"]["b_R/b_G"]["mean"] == pytest.approx(2.0, rel=0.02)
     assert s["ratios"]["b_B/b_G"]["mean"] == pytest.approx(0.5, rel=0.02)
 
@@ -122,12 +158,53 @@ def test_text_output_of_a_summary(consistent):
         (["--plot", "/nonexistent-dir/x.png"], "does not exist"),
         (["--spectral", "bands:7"], "spectral"),
         (["--ensembles", "1"], "ensembles"),
+        (["--cv", "kfold", "--folds", "1"], "at least 2 folds"),
+        (["--cv", "kfold", "--folds", "37"], "more folds than the 36 blocks"),
+        (["--folds", "0"], "at least 2 folds"),
+        (["--likelihood", "mixture"], "cannot be cross-validated"),
+        (["--specular", "phong"], "invalid choice"),
+        (["--model", "diffraction"], "needs a base model"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(argv, match, tmp_path, capsys, monkeypatch):
+    import bayesbrdf.cli.wavelength
+
+    def refuse(*a, **k):
+        raise AssertionError("the source was opened before the options were checked")
+
+    monkeypatch.setattr(bayesbrdf.cli.wavelength, "open_source_from_args", refuse)
     monkeypatch.chdir(tmp_path)
     code = main(["wavelength", "synthetic:metal-diffraction", "--quick", *argv])
     out, err = capsys.readouterr()
     assert code == 2 and out == ""
     assert err.startswith("bayesbrdf: error:") and err.count("\n") == 1 and match in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_constants_agree_with_the_package():
+    """The parser repeats them so that building it imports no scipy (``--help`` stays light)."""
+    import bayesbrdf.cli.wavelength as cli
+    from bayesbrdf.cv import BLOCK_SHAPE, DEFAULT_K
+    from bayesbrdf.wavelength import CV_METHODS
+
+    assert (cli.CV_METHODS, cli.DEFAULT_K, cli.BLOCK_SHAPE) == (CV_METHODS, DEFAULT_K, BLOCK_SHAPE)
+
+
+@pytest.mark.parametrize("specular", ["ggx", "beckmann"])
+def test_specular_option_sets_the_base_lobe(specular, monkeypatch, capsys):
+    """``--specular`` reaches the three hypotheses (the test itself is stubbed out)."""
+    import bayesbrdf.wavelength as wl
+
+    seen = {}
+
+    def fake_test(table, base, options, **kw):
+        seen["base"], seen["kw"] = base, kw
+        raise SystemExit(0)
+
+    monkeypatch.setattr(wl, "wavelength_test", fake_test)
+    with pytest.raises(SystemExit):
+        main(["wavelength", "synthetic:metal-diffraction", "--quick", "--specular", specular,
+              "--cv", "psis"])  # fmt: skip
+    assert seen["base"].specular == specular and seen["base"].name == f"lambert+{specular}"
+    assert seen["kw"]["cv"] == "psis" and seen["kw"]["k"] == 10
+    assert {s.specular for s in wl.hypothesis_specs(seen["base"]).values()} == {specular}

@@ -76,3 +76,64 @@ def test_tick_labels_of_a_short_span_do_not_overlap():
         assert len(boxes) >= 2, ax.get_xlabel()
         for a, b in zip(boxes, boxes[1:], strict=False):
             assert a.x1 <= b.x0, (ax.get_xlabel(), a, b)
+
+
+# ---- the residual map -----------------------------------------------------------------------
+
+
+def residual_map_data():
+    from types import SimpleNamespace
+
+    from bayesbrdf.wavelength import ResidualMap, region_masks, residual_summary
+
+    th = 0.5 * np.pi * (np.arange(90) / 90.0) ** 2
+    td = np.radians(np.arange(90) + 0.5)
+    x = 2.0 * np.sin(th)[:, None] * np.cos(td)[None, :]
+    det = SimpleNamespace(
+        theta_h=th, theta_d=td,
+        valid=np.broadcast_to(((x > 0.3) & (x < 0.9))[..., None], (90, 90, 3)).copy(),
+        prior=np.full((90, 90, 3), 0.95), delta=np.full((90, 90), 0.5),
+    )  # fmt: skip
+    regions = region_masks(det)
+    z = np.random.default_rng(5).normal(size=(90, 90, 3))
+    z[regions["diffraction"]] += 2.0
+    z[:, 80:] = np.nan
+    observed = np.isfinite(z)
+    return ResidualMap(
+        name="synthetic", hypothesis="H_lambda", theta_h=th, theta_d=td, z=z, regions=regions,
+        summary=residual_summary(z, observed, regions),
+    )  # fmt: skip
+
+
+def test_residual_map_has_a_panel_per_channel_with_the_regions():
+    from bayesbrdf.plots.wavelength import plot_residual_map
+    from bayesbrdf.wavelength import GRAZING_DEG, SPECULAR_PEAK_DEG
+
+    d = residual_map_data()
+    fig = plot_residual_map(d)
+    assert isinstance(fig, Figure)
+    panels = [ax for ax in fig.get_axes() if ax.get_label() != "<colorbar>"]
+    assert len(panels) == 3
+    for c, ax in enumerate(panels):
+        mesh = ax.collections[0]
+        values = np.ma.getdata(mesh.get_array()).reshape(90, 90)
+        mask = np.ma.getmaskarray(mesh.get_array()).reshape(90, 90)
+        obs = np.isfinite(d.z[..., c])
+        np.testing.assert_array_equal(mask, ~obs)
+        np.testing.assert_allclose(values[obs], d.z[..., c][obs])
+        assert mesh.get_clim() == (-4.0, 4.0)
+        rms = d.summary["diffraction"]["RGB"[c]]["rms"]
+        assert ax.get_title().startswith(f"{'RGB'[c]}: rms z  diffr {rms:.2f}")
+        lines = [ln.get_xydata() for ln in ax.get_lines() if len(ln.get_xydata()) == 2]
+        assert any(np.allclose(xy[:, 1], SPECULAR_PEAK_DEG) for xy in lines)  # θh line
+        assert any(np.allclose(xy[:, 0], GRAZING_DEG) for xy in lines)  # θd line
+        assert len(ax.collections) >= 2  # the diffraction cells' contour
+    assert "H_lambda" in fig._suptitle.get_text()
+    FigureCanvasAgg(fig).draw()  # renders
+
+
+def test_residual_map_into_a_given_figure():
+    from bayesbrdf.plots.wavelength import plot_residual_map
+
+    target = Figure()
+    assert plot_residual_map(residual_map_data(), fig=target) is target
