@@ -146,6 +146,7 @@ def reference(tmp_path_factory) -> dict[str, np.ndarray]:
     assert fit.finish() == 0, fit.stderr
     chains = _chains(path)
     assert chains["chain_0"].shape[0] == 80  # --quick does not converge in 80 steps
+    chains["path"] = path
     return chains
 
 
@@ -156,10 +157,8 @@ def _resume_to_the_end(path: Path, reference: dict, kills: list) -> None:
     fit = _Fit(path, "--resume")
     code = fit.finish()
     if stored is None:  # the kill left the file unreadable: one line, exit 2, nothing else
-        lines = fit.stderr.strip().splitlines()
-        assert code == 2 and len(lines) == 1, fit.stderr
-        assert "cannot resume" in lines[0] and str(path) in lines[0], fit.stderr
-        pytest.skip(f"the kill left {path.name} unreadable, refused in one line: {lines[0]}")
+        _one_error_line(fit, code, path)
+        pytest.skip(f"the kill left {path.name} unreadable, refused in one line: {fit.lines[-1]}")
     assert code == 0, fit.stderr
     assert path.stat().st_ino == inode  # the same file, continued, not replaced
     steps = fit.steps()
@@ -167,6 +166,8 @@ def _resume_to_the_end(path: Path, reference: dict, kills: list) -> None:
     assert _iterations(path) == [80] * N_ENSEMBLES
     got = _chains(path)
     for key, want in reference.items():
+        if key == "path":
+            continue
         np.testing.assert_array_equal(got[key], want, err_msg=f"{key}; steps at the kills {kills}")
 
 
@@ -206,3 +207,38 @@ def test_killed_inside_a_flush_resumes_or_refuses_in_one_line(reference, tmp_pat
     assert fit.wait_for(marker.exists), fit.stderr
     fit.kill()
     _resume_to_the_end(path, reference, [_iterations(path)])
+
+
+def _refused_in_one_line(path: Path) -> str:
+    before = path.read_bytes()
+    fit = _Fit(path, "--resume")
+    code = fit.finish()
+    _one_error_line(fit, code, path)
+    assert path.read_bytes() == before  # not replaced by new chains
+    assert not path.with_suffix(".nc").exists()
+    return fit.lines[-1]
+
+
+def _one_error_line(fit: _Fit, code: int, path: Path) -> None:
+    """Exit 2 and one error line naming the file, after the loading stage, before any MAP or
+    sampling."""
+    lines = fit.stderr.strip().splitlines()
+    errors = [ln for ln in lines if ln.startswith("bayesbrdf: error:")]
+    assert code == 2 and errors == lines[-1:], fit.stderr
+    assert errors[0].startswith("bayesbrdf: error: cannot resume from") and str(path) in errors[0]
+    assert not any(word in ln for ln in lines for word in ("MAP", "sampling")), fit.stderr
+
+
+def test_a_backend_that_is_not_hdf5_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "chains.h5"
+    path.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)  # an HDF5 signature, then nothing
+    assert "not a readable HDF5 file" in _refused_in_one_line(path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("keep", [0.5, 0.95])
+def test_a_truncated_backend_is_refused_in_one_line(reference, tmp_path, keep):
+    data = reference["path"].read_bytes()
+    path = tmp_path / "chains.h5"
+    path.write_bytes(data[: int(keep * len(data))])
+    _refused_in_one_line(path)
