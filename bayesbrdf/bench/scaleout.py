@@ -52,15 +52,18 @@ __all__ = [
     "scaleout_text",
 ]
 
-#: Default task list: 4 synthetic presets × 2 models, ``--quick`` sampling (8 tasks of 20-60 s
-#: each on one thread).
+#: Default task list: 4 synthetic presets × 2 models, ``--quick`` sampling with 4 ensembles and
+#: at most 1000 steps (8 tasks of about 20-90 s each on one thread; a few stop early, converged).
 DEFAULT_SOURCES = (
     "synthetic:plastic",
     "synthetic:metal-no-diffraction",
     "synthetic:sharp",
     "synthetic:metal-diffraction",
 )
-DEFAULT_BATCH_ARGS = ("--model", "lambert+ggx", "--model", "lambert+beckmann", "--quick")
+DEFAULT_BATCH_ARGS = (
+    "--model", "lambert+ggx", "--model", "lambert+beckmann",
+    "--quick", "--ensembles", "4", "--max-steps", "1000",
+)  # fmt: skip
 
 
 def _executable(name: str) -> str:
