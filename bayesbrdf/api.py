@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -35,12 +35,15 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Run",
+    "RunPrediction",
     "derivative_test",
     "evaluate",
+    "even_draws",
     "fit",
     "open_source",
     "read_run",
     "render_spheres",
+    "run_prediction",
     "summarize",
     "wavelength_test",
 ]
@@ -456,34 +459,60 @@ def wavelength_test(
 
 
 def evaluate(
-    model: str | ModelSpec,
-    parameters: dict[str, float],
-    theta_h: Any,
-    theta_d: Any,
-    phi_d: Any,
+    model: str | ModelSpec | None = None,
+    parameters: dict[str, float] | None = None,
+    theta_h: Any = None,
+    theta_d: Any = None,
+    phi_d: Any = None,
+    *,
+    run: Run | xarray.DataTree | str | os.PathLike | None = None,
+    draws: int | None = None,
+    noise: bool = True,
     **model_options: Any,
-) -> np.ndarray:
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """A model's BRDF (1/sr, per channel) at half/difference angles (radians).
+
+    Either a model with its parameters, or a fitted run (``run=``): the run's model at its
+    posterior mean, or, with ``draws=N``, the posterior predictive mean and sd over N draws
+    (:func:`run_prediction`).
 
     Parameters
     ----------
-    model : str or ModelSpec
-        The model.
-    parameters : dict
-        Every parameter of the model by name (DESIGN §2.6).
+    model : str or ModelSpec, optional
+        The model (not with ``run``).
+    parameters : dict, optional
+        Every parameter of the model by name (DESIGN §2.6; not with ``run``).
     theta_h, theta_d, phi_d : array_like
         Half and difference angles (Rusinkiewicz), broadcast together.
+    run : Run, xarray.DataTree, str or os.PathLike, optional
+        A fitted run, or the path of its NetCDF file, instead of ``model`` and ``parameters``.
+    draws : int, optional
+        With ``run``: the number of posterior draws (evenly spaced over the pooled draws) of
+        the predictive mean and sd; None (default): the posterior-mean model only.
+    noise : bool
+        With ``draws``: include the fitted log-space noise floor σ0 in the predictive
+        distribution (default; normal likelihood only), or give the mean and sd of the model
+        itself over the draws (``False``).
     **model_options
-        :class:`ModelSpec` options (``fresnel``, ``masking``, ...).
+        :class:`ModelSpec` options (``fresnel``, ``masking``, ...; not with ``run``).
 
     Returns
     -------
-    numpy.ndarray
-        Shape ``broadcast_shape + (3,)``, finite and >= 0; 0 below the horizon.
+    numpy.ndarray or tuple of numpy.ndarray
+        Shape ``broadcast_shape + (3,)``, finite and >= 0, 0 below the horizon; with
+        ``draws``, the pair ``(mean, sd)`` of that shape.
+
+    Raises
+    ------
+    BadInput
+        For ``run`` with a model, parameters or model options; for a file that is not a run,
+        a run of a model or run format this version cannot evaluate, ``draws`` < 1 or more
+        than the run has, or a noise floor that the run's likelihood does not define.
 
     See Also
     --------
     bayesbrdf.physics.lobes.evaluate_components : The lobes one by one.
+    run_prediction : The same for any evaluation of the run's model.
 
     References
     ----------
@@ -498,10 +527,201 @@ def evaluate(
     >>> rho = bb.evaluate("lambert", {"kd_R": 0.5, "kd_G": 0.5, "kd_B": 0.5}, 0.1, 0.2, 1.0)
     >>> bool(abs(rho[0] - 0.5 / 3.141592653589793) < 1e-12)
     True
+    >>> angles = dict(theta_h=0.1, theta_d=0.2, phi_d=1.0)
+    >>> mean, sd = bb.evaluate(run="run.nc", draws=64, **angles)  # doctest: +SKIP
     """
+    from bayesbrdf.core.errors import BadInput
     from bayesbrdf.physics.lobes import evaluate as _evaluate
 
-    return _evaluate(_spec(model, **model_options), parameters, theta_h, theta_d, phi_d)
+    if theta_h is None or theta_d is None or phi_d is None:
+        raise BadInput("evaluate needs theta_h, theta_d and phi_d (radians)")
+    if run is None:
+        if draws is not None:
+            raise BadInput("draws= needs run=: a model with given parameters has no posterior")
+        if model is None or parameters is None:
+            raise BadInput("evaluate needs a model and its parameters, or run=RUN")
+        return _evaluate(_spec(model, **model_options), parameters, theta_h, theta_d, phi_d)
+    if model is not None or parameters is not None or model_options:
+        given = [n for n, v in (("model", model), ("parameters", parameters)) if v is not None]
+        raise BadInput(
+            f"run= fixes the model and its parameters; do not also give "
+            f"{', '.join(given + sorted(model_options))}"
+        )
+    tree = _run_tree(run)
+    pred = run_prediction(
+        tree, lambda spec, p: _evaluate(spec, p, theta_h, theta_d, phi_d), draws=draws, noise=noise
+    )
+    if draws is None:
+        return pred.model
+    return cast(np.ndarray, pred.mean), cast(np.ndarray, pred.sd)
+
+
+def _run_tree(run: Run | xarray.DataTree | str | os.PathLike) -> xarray.DataTree:
+    if isinstance(run, Run):
+        return run.tree
+    if isinstance(run, str | os.PathLike):
+        return read_run(run).tree
+    return run
+
+
+@dataclass(frozen=True, eq=False)
+class RunPrediction:
+    """A run's model at given directions: posterior-mean model and predictive moments.
+
+    Attributes
+    ----------
+    model : numpy.ndarray
+        (..., 3) ρ of the model at the posterior mean of its parameters.
+    mean, sd : numpy.ndarray or None
+        (..., 3) posterior predictive mean and sd of ρ over :attr:`n_draws` draws (None
+        without draws).
+    n_draws : int
+        Draws behind ``mean`` and ``sd`` (0 without draws).
+    noise : bool
+        Whether ``mean`` and ``sd`` include the log-space noise floor σ0.
+    spec : ModelSpec
+        The run's model.
+    draw_index : numpy.ndarray
+        Indices of the draws used, into the pooled (walker-major) draws.
+    """
+
+    model: np.ndarray
+    mean: np.ndarray | None
+    sd: np.ndarray | None
+    n_draws: int
+    noise: bool
+    spec: ModelSpec
+    draw_index: np.ndarray
+
+
+def _check_run(tree: xarray.DataTree) -> tuple[ModelSpec, dict[str, Any]]:
+    from bayesbrdf.core.errors import BadInput
+    from bayesbrdf.inference.results import RUN_FORMAT, run_info
+    from bayesbrdf.prediction import run_spec
+
+    info = run_info(tree)
+    fmt = info.get("run_format")
+    if not isinstance(fmt, int) or fmt > RUN_FORMAT:
+        raise BadInput(
+            f"run format {fmt!r} is not one this version reads (<= {RUN_FORMAT}); the run was "
+            f"written by bayesbrdf {info.get('bayesbrdf_version')}: upgrade to evaluate it"
+        )
+    if "posterior" not in tree.children:
+        raise BadInput("the run has no posterior group; was it written by 'bayesbrdf fit'?")
+    try:
+        spec = run_spec(tree)
+    except BadInput as e:
+        raise BadInput(f"this version cannot evaluate the run's model: {e}") from None
+    if "auto" in spec.effects:
+        raise BadInput(f"the run's model {spec.name} still contains 'auto'; refit it")
+    return spec, info
+
+
+def even_draws(n_total: int, n: int) -> np.ndarray:
+    """``n`` distinct indices evenly spaced over ``range(n_total)`` (first and last included).
+
+    Raises
+    ------
+    BadInput
+        For ``n`` < 1 or > ``n_total``.
+    """
+    from bayesbrdf.core.errors import BadInput
+
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or not 1 <= n <= n_total:
+        raise BadInput(f"draws must be an integer from 1 to {n_total} (the run's draws), got {n}")
+    if n == 1:
+        return np.array([0])
+    return np.linspace(0, n_total - 1, int(n)).round().astype(int)
+
+
+def run_prediction(
+    run: Run | xarray.DataTree,
+    evaluate_model: Callable[[ModelSpec, dict[str, float]], np.ndarray],
+    *,
+    draws: int | None = None,
+    noise: bool = True,
+) -> RunPrediction:
+    """A run's posterior-mean model and, with ``draws``, its posterior predictive moments.
+
+    The posterior-mean model is the model at the posterior mean of each parameter. With
+    ``draws=N``, N draws evenly spaced over the pooled (walker-major) posterior draws are
+    evaluated, ρ_s for draw s. With ``noise`` (the default) the predictive distribution is the
+    fit's own noise model at a new direction, ``log(ρ + ε) ~ Normal(log(ρ_s + ε), σ0_s²)`` with
+    the run's ε and its draws of σ0 (the per-observation measurement noise of the fitted data
+    has no value at a new direction and is left out); its moments are exact (log-normal)::
+
+        mean = (1/N) Σ_s (ρ_s + ε) exp(σ0_s²/2) − ε
+        sd²  = (1/N) Σ_s (ρ_s + ε)² exp(2 σ0_s²) − (mean + ε)²
+
+    With ``noise=False``: the mean and (population) sd of ρ_s over the draws, the uncertainty
+    of the model alone. Where ρ_s = 0 at every draw (below the horizon) both are 0.
+
+    Parameters
+    ----------
+    run : Run or xarray.DataTree
+    evaluate_model : callable
+        ``(spec, parameters) -> ρ`` of shape ``(..., 3)`` at the directions wanted (e.g.
+        :func:`bayesbrdf.physics.lobes.evaluate_directions` with fixed directions).
+    draws : int, optional
+        Number of draws; None: the posterior-mean model only.
+    noise : bool
+        Include σ0 (normal likelihood only).
+
+    Returns
+    -------
+    RunPrediction
+
+    Raises
+    ------
+    BadInput
+        For a run format or model this version cannot evaluate, ``draws`` < 1 or more than
+        the run's draws, or ``noise`` with a likelihood other than ``normal`` (whose
+        predictive moments of ρ are not those above: a Student-t has none, a mixture's
+        weights are per fitted cell).
+    """
+    from bayesbrdf.core.errors import BadInput
+    from bayesbrdf.prediction import posterior_draws, posterior_mean
+
+    tree = run.tree if isinstance(run, Run) else run
+    spec, info = _check_run(tree)
+    names = spec.parameter_names
+    theta = posterior_mean(tree, names)
+    pooled = posterior_draws(tree, names)
+    index = np.zeros(0, dtype=int)
+    if draws is not None:
+        index = even_draws(pooled.shape[0], draws)
+        likelihood = str(info.get("likelihood", "normal"))
+        if noise and likelihood != "normal":
+            raise BadInput(
+                f"the run's likelihood is {likelihood!r}: the predictive sd with the noise "
+                "floor sigma0 is defined for the normal likelihood only; ask for the model's "
+                "own uncertainty (noise=False, --no-noise)"
+            )
+        if noise and "sigma0" not in tree["posterior"].data_vars:
+            raise BadInput("the run's posterior has no sigma0: ask for noise=False (--no-noise)")
+    model = np.asarray(evaluate_model(spec, dict(zip(names, map(float, theta), strict=True))))
+    if draws is None:
+        return RunPrediction(model, None, None, 0, noise, spec, index)
+    rho = np.stack(
+        [
+            np.asarray(evaluate_model(spec, dict(zip(names, map(float, x), strict=True))))
+            for x in pooled[index]
+        ]
+    )  # (N, ..., 3)
+    if noise:
+        eps = float(info["eps"])
+        sigma0 = posterior_draws(tree, ["sigma0"])[index, 0]
+        s2 = (sigma0**2).reshape((-1,) + (1,) * (rho.ndim - 1))
+        a = rho + eps
+        first = np.mean(a * np.exp(0.5 * s2), axis=0)
+        second = np.mean(a * a * np.exp(2.0 * s2), axis=0)
+        mean = first - eps
+        sd = np.sqrt(np.maximum(second - first * first, 0.0))
+    else:
+        mean, sd = rho.mean(axis=0), rho.std(axis=0)
+    dark = np.all(rho == 0.0, axis=0)  # below the horizon: no light, no noise
+    mean, sd = np.where(dark, 0.0, mean), np.where(dark, 0.0, sd)
+    return RunPrediction(model, mean, sd, int(index.size), noise, spec, index)
 
 
 def render_spheres(

@@ -1,5 +1,14 @@
 """``bayesbrdf eval``: model values at given directions (DESIGN §8).
 
+``eval --run RUN.nc --directions D.csv [--draws N [--no-noise]] [--out F.csv]`` evaluates a
+fitted run instead: ``R, G, B`` are its model at the posterior mean of every parameter; with
+``--draws N`` the columns ``R_mean, G_mean, B_mean, R_sd, G_sd, B_sd`` follow, the posterior
+predictive mean and sd of ρ over N draws evenly spaced over the pooled draws, including the
+fitted log-space noise floor σ0 (``log(ρ + ε) ~ Normal(log(ρ_s + ε), σ0_s²)``, exact
+log-normal moments; normal likelihood only) unless ``--no-noise`` (the model's own spread
+over the draws). See :func:`bayesbrdf.api.run_prediction`. ``--run`` takes no ``--params``
+and no model option: the run fixes both.
+
 ``eval --model M --params P.json --directions D.csv [--out F.csv]`` reads a CSV with the
 columns ``theta_i, phi_i, theta_o, phi_o`` (radians, any order, nothing else) and writes the
 same rows plus ``R, G, B`` (BRDF in 1/sr, 0 where a direction is at or below the horizon), to
@@ -30,7 +39,10 @@ from bayesbrdf.physics.model import CHANNEL_AMPLITUDES, FRESNELS, MASKINGS, META
 
 __all__ = ["DIRECTION_COLUMNS", "HELP", "add_arguments", "read_directions", "main"]
 
-HELP = "evaluate a model with given parameters at (theta_i, phi_i, theta_o, phi_o) directions"
+HELP = (
+    "evaluate a model with given parameters, or a fitted run (--run), at (theta_i, phi_i, "
+    "theta_o, phi_o) directions"
+)
 
 DIRECTION_COLUMNS = ("theta_i", "phi_i", "theta_o", "phi_o")
 
@@ -49,7 +61,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model", metavar="M", help=effects_help() + " (default: the 'model' of P.json)"
     )
-    parser.add_argument("--params", required=True, metavar="P.json", help="parameters file")
+    parser.add_argument(
+        "--params", metavar="P.json", help="parameters file (required unless --run)"
+    )
+    parser.add_argument(
+        "--run",
+        metavar="RUN.nc",
+        help="a fitted run (bayesbrdf fit --out): evaluate its posterior-mean model",
+    )
+    parser.add_argument(
+        "--draws",
+        type=int,
+        metavar="N",
+        help="with --run: also the posterior predictive mean and sd over N draws evenly "
+        "spaced over the pooled draws (columns R_mean..B_sd), with the noise floor sigma0",
+    )
+    parser.add_argument(
+        "--no-noise",
+        action="store_true",
+        help="with --draws: the model's own mean and sd over the draws, without sigma0",
+    )
     parser.add_argument(
         "--directions", required=True, metavar="D.csv", help="CSV: " + ", ".join(DIRECTION_COLUMNS)
     )
@@ -173,23 +204,90 @@ def _unit(theta, phi) -> np.ndarray:
     return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1)
 
 
+_MODEL_FLAGS = (
+    "model",
+    "fresnel",
+    "masking",
+    "channel_amplitudes",
+    "spectral",
+    "wavelengths",
+    "metal",
+    "free_ks",
+    "free_wavelengths",
+)
+
+
+def _check_run_flags(args: argparse.Namespace) -> None:
+    """--run excludes --params and the model options; --draws and --no-noise need --run."""
+    if args.run is None:
+        if args.params is None:
+            raise BadInput("give --params P.json (with --model) or --run RUN.nc")
+        for flag, value in (("--draws", args.draws), ("--no-noise", args.no_noise or None)):
+            if value is not None:
+                raise BadInput(f"{flag} needs --run RUN.nc: a parameters file has no posterior")
+        return
+    given = [f for f in _MODEL_FLAGS if getattr(args, f) is not None]
+    if args.params is not None:
+        given.insert(0, "params")
+    if given:
+        flag = "--" + given[0].replace("_", "-")
+        raise BadInput(f"--run fixes the model and its parameters: drop {flag}")
+    if args.no_noise and args.draws is None:
+        raise BadInput("--no-noise needs --draws N")
+    if args.draws is not None and args.draws < 1:
+        raise BadInput(f"--draws must be >= 1, got {args.draws}")
+
+
+def _evaluate_run(args: argparse.Namespace, wi: np.ndarray, wo: np.ndarray):
+    """``(columns, values (n, k), model name)`` of ``--run``: R, G, B and the draws' moments."""
+    from bayesbrdf.api import read_run, run_prediction
+    from bayesbrdf.physics.lobes import evaluate_directions
+
+    tree = read_run(args.run).tree
+    try:
+        pred = run_prediction(
+            tree,
+            lambda spec, p: evaluate_directions(spec, p, wi, wo),
+            draws=args.draws,
+            noise=not args.no_noise,
+        )
+    except BadInput as e:
+        raise BadInput(f"--run {args.run}: {e}") from None
+    columns, parts = ["R", "G", "B"], [pred.model]
+    if pred.mean is not None and pred.sd is not None:
+        columns += ["R_mean", "G_mean", "B_mean", "R_sd", "G_sd", "B_sd"]
+        parts += [pred.mean, pred.sd]
+    return columns, np.column_stack(parts), pred.spec.name, pred
+
+
 def main(args: argparse.Namespace) -> int:
     """Evaluate and print or write the rows."""
     from bayesbrdf.io.synthetic import check_parameter_values, read_params_file, spec_from_truth
     from bayesbrdf.physics.lobes import evaluate_directions
 
-    doc = read_params_file(args.params)
-    spec = spec_from_truth(_merge_options(args, doc, args.params), where=args.params)
-    params = check_parameter_values(doc["parameters"], args.params)
-    spec.check_parameters(params, where=args.params)
+    _check_run_flags(args)
+    if args.run is None:
+        doc = read_params_file(args.params)
+        spec = spec_from_truth(_merge_options(args, doc, args.params), where=args.params)
+        params = check_parameter_values(doc["parameters"], args.params)
+        spec.check_parameters(params, where=args.params)
     header, d = read_directions(args.directions)
     out = Path(args.out) if args.out else None
     if out is not None and not out.parent.is_dir():
         raise BadInput(f"--out {out}: directory {out.parent} does not exist")
-    rgb = evaluate_directions(spec, params, _unit(d[:, 0], d[:, 1]), _unit(d[:, 2], d[:, 3]))
+    wi, wo = _unit(d[:, 0], d[:, 1]), _unit(d[:, 2], d[:, 3])
+    extra: dict = {}
+    if args.run is None:
+        value_columns, values = ["R", "G", "B"], evaluate_directions(spec, params, wi, wo)
+        model_name = spec.name
+    else:
+        value_columns, values, model_name, pred = _evaluate_run(args, wi, wo)
+        extra = {"run": str(args.run), "n_draws": pred.n_draws}
+        if pred.n_draws:
+            extra["noise"] = "sigma0" if pred.noise else "none"
     by_name = dict(zip(DIRECTION_COLUMNS, d.T, strict=True))
-    columns = [*header, "R", "G", "B"]
-    table = np.column_stack([*(by_name[c] for c in header), rgb])
+    columns = [*header, *value_columns]
+    table = np.column_stack([*(by_name[c] for c in header), values])
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
@@ -199,7 +297,7 @@ def main(args: argparse.Namespace) -> int:
             tmp.write_text(buf.getvalue())
     if getattr(args, "json", False):
         rows = [dict(zip(columns, map(float, row), strict=True)) for row in table]
-        payload = {"rows": rows, "model": spec.name}
+        payload = {"rows": rows, "model": model_name, **extra}
         if out is not None:
             payload["out"] = str(out)
         emit(args, payload, "")
