@@ -1,4 +1,4 @@
-"""``bayesbrdf bench likelihood | accuracy | peers [--quick]``: the benchmarks of DESIGN §8–§9.
+"""``bayesbrdf bench likelihood | accuracy | peers | fits [--quick]``: DESIGN §8–§9's benchmarks.
 
 - ``likelihood``: ns per point of the compiled model + Gaussian log-likelihood
   (:func:`bayesbrdf.bench.likelihood.bench_likelihood`).
@@ -8,6 +8,9 @@
 - ``peers``: the same model and data fitted by least squares, by lmfit-emcee and by ``fit``
   (:func:`bayesbrdf.bench.peers.bench_peers`); ``--out DIR`` writes ``peers.csv`` and
   ``peers.json``.
+- ``fits``: the published ABC (Löw 2012) and SGD (Bagher 2012) fits and the MAP and posterior
+  mean of the runs in ``--runs DIR`` on the MERL reconstructions, by log-RMSE
+  (:func:`bayesbrdf.bench.fits.bench_fits`); ``--out DIR`` writes ``fits.csv``, ``.json``, ``.png``.
 """
 
 import argparse
@@ -22,6 +25,7 @@ __all__ = [
     "HELP",
     "accuracy_text",
     "add_arguments",
+    "fits_text",
     "likelihood_text",
     "peers_text",
     "main",
@@ -29,11 +33,11 @@ __all__ = [
 
 HELP = (
     "benchmarks: likelihood (ns per point), accuracy (what each knob's accuracy costs in "
-    "time), peers (least squares and lmfit-emcee beside fit)"
+    "time), peers (least squares and lmfit-emcee beside fit), fits (published fits beside ours)"
 )
 
 #: Benchmarks by name, in the order ``--help`` lists them.
-BENCHMARKS = ("likelihood", "accuracy", "peers")
+BENCHMARKS = ("likelihood", "accuracy", "peers", "fits")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,6 +83,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="K",
         help="accuracy: sweep only this knob (phi_d, spectral, data, mcmc; repeatable)",
+    )
+    _add_fits_arguments(parser)
+
+
+def _add_fits_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("fits (--out DIR: fits.csv, fits.json, fits.png)")
+    g.add_argument(
+        "--runs",
+        nargs="+",
+        action="extend",
+        metavar="DIR",
+        help="folders of run files (bayesbrdf batch --out): their nbrdf: runs are scored at "
+        "the MAP and the posterior mean; --quick: 3 materials (and the runs') on every 9th "
+        "phi_d bin",
+    )
+    g.add_argument("--abc-table", metavar="CSV", help="ABC (Low 2012) table (default: data home)")
+    g.add_argument(
+        "--sgd-table", metavar="CSV", help="SGD (Bagher 2012) table (default: data home)"
     )
 
 
@@ -174,6 +196,25 @@ def peers_text(r: dict) -> str:
     return "\n".join(lines)
 
 
+def fits_text(r: dict) -> str:
+    """The readable form of the fits benchmark's result: one line per model."""
+    lines = [
+        f"materials    {r['n_materials']} MERL reconstructions; {r['directions']}",
+        f"{'model':46} {'median':>8} {'n':>4} {'<= best published':>18} {'unconverged':>11}",
+    ]
+    for label, s in r["summary"].items():
+        share = s.get("share_le_better_published")
+        bad = s["n_materials"] - s["n_converged"] if "n_converged" in s else None
+        lines.append(
+            f"{label:46} {s['median_log_rmse']:8.3f} {s['n_materials']:4d} "
+            f"{(f'{share:18.2f}' if share is not None else '                 -')} "
+            f"{(f'{bad:11d}' if bad is not None else '          -')}"
+        )
+    for kind, path in r.get("files", {}).items():
+        lines.append(f"wrote {kind}: {path}")
+    return "\n".join(lines)
+
+
 def _positive(name: str, value: int | None) -> None:
     if value is not None and value < 1:
         raise BadInput(f"{name} must be >= 1, got {value}")
@@ -242,6 +283,23 @@ def main(args: argparse.Namespace) -> int:
         )
         _write_json(args.out, "accuracy_vs_time.json", result)
         emit(args, result, accuracy_text(result))
+        return 0
+    if args.which == "fits":
+        from bayesbrdf.bench.fits import bench_fits
+
+        result = bench_fits(
+            runs=args.runs or (),
+            quick=args.quick,
+            abc_table=args.abc_table,
+            sgd_table=args.sgd_table,
+            out=args.out,
+            log=_log,
+            command=_command_line(args),
+        )
+        rows = result.pop("rows")
+        _write_json(args.out, "fits.json", result)
+        result["rows"] = rows
+        emit(args, result, fits_text(result))
         return 0
     from bayesbrdf.bench.peers import bench_peers
 
