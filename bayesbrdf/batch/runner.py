@@ -17,6 +17,15 @@ complete files that agree with the runs present. A rerun skips every task whose 
 back (:func:`bayesbrdf.inference.results.read_run`) with the same fingerprint, unless
 ``force``. A failing task (bad file, failed fit, dead worker) is recorded and never stops the
 others.
+
+Dead workers. A local pool breaks as a whole when one of its workers dies: every task in it is
+resubmitted to a fresh pool, a task at most :data:`MAX_ATTEMPTS` times. On dask the scheduler
+itself gives the tasks of a lost worker (killed, out of memory, its node or job gone) to the
+others, a task at most ``distributed.scheduler.allowed-failures`` + 1 times (dask's default 3
++ 1); the runner sees only the finished future. Both are safe because a task is idempotent:
+the same seed and settings give the same numbers wherever it runs, and its result file is
+replaced atomically, so a rerun of a task whose first run wrote its file before its worker died
+leaves one complete file.
 """
 
 import contextlib
@@ -493,6 +502,15 @@ def _collect(fut, name: str, path: Path) -> TaskOutcome | None:
     except Exception as e:
         if _is_pool_crash(e):
             return None
+        if type(e).__name__ == "KilledWorker":  # distributed's: every worker it ran on died
+            n = getattr(e, "allowed_failures", None)
+            tries = f"{n + 1} " if isinstance(n, int) else ""
+            return TaskOutcome(
+                name,
+                False,
+                error=f"dask worker process died {tries}times running this task (a crash, or out "
+                "of memory; see the workers' logs)",
+            )
         return TaskOutcome(name, False, error=f"worker failed: {_one_line(e)}")
     if not outcome.ok:
         return outcome

@@ -606,3 +606,31 @@ def test_a_killed_dask_worker_loses_no_task(local_batch, tmp_path):
     seeds = {t["source"]: t["seed"] for t in manifest["tasks"]}
     ref_seeds = json.loads((local_batch["out"] / "batch.json").read_text())["tasks"]
     assert seeds == {t["source"]: t["seed"] for t in ref_seeds if t["source"] in GOOD}
+
+
+def worker_killing_task(task, out_path, token):
+    """Stand-in for execute_task that kills the worker process running it."""
+    os._exit(3)
+
+
+@pytest.mark.slow
+def test_a_task_that_kills_every_dask_worker_fails_alone_in_one_line(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from bayesbrdf.batch.executors import DaskExecutor
+
+    tasks = batch_mod.make_tasks(GOOD[:1], [ModelSpec.parse("lambert+ggx")], FitOptions())
+    with (
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
+            silence_logs=logging.CRITICAL,
+        ) as cluster,  # its nanny restarts the worker each time the task kills it
+        DaskExecutor(cluster.scheduler_address, timeout=30) as executor,
+    ):  # fmt: skip
+        result = runner.execute_batch(tasks, tmp_path, executor, task_fn=worker_killing_task)
+    assert sorted(result.failed) == sorted(t.name for t in tasks)
+    for error in result.errors.values():
+        assert error == (
+            "dask worker process died 4 times running this task (a crash, or out of memory; "
+            "see the workers' logs)"
+        )
+    assert [e["source"] for e in read_csv(tmp_path / "errors.csv")] == GOOD[:1]
