@@ -695,10 +695,13 @@ def run_prediction(
             raise BadInput(
                 f"the run's likelihood is {likelihood!r}: the predictive sd with the noise "
                 "floor sigma0 is defined for the normal likelihood only; ask for the model's "
-                "own uncertainty (noise=False, --no-noise)"
+                "own uncertainty instead (noise=False; eval --no-noise)"
             )
         if noise and "sigma0" not in tree["posterior"].data_vars:
-            raise BadInput("the run's posterior has no sigma0: ask for noise=False (--no-noise)")
+            raise BadInput(
+                "the run's posterior has no sigma0: ask for the model's own uncertainty "
+                "(noise=False; eval --no-noise)"
+            )
     model = np.asarray(evaluate_model(spec, dict(zip(names, map(float, theta), strict=True))))
     if draws is None:
         return RunPrediction(model, None, None, 0, noise, spec, index)

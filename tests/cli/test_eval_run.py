@@ -184,6 +184,11 @@ def test_bad_runs_and_draws_are_one_line_errors_and_write_nothing(run_file, tmp_
     newer = _edited_copy(path, tmp_path, run_format=99)
     code, _, err = _eval(capsys, "--run", str(newer), "--directions", str(d))
     assert code == 2 and "run format 99" in err and "upgrade" in err
+    student = _edited_copy(path, tmp_path, likelihood="student-t")
+    code, _, err = _eval(capsys, "--run", str(student), "--directions", str(d), "--draws", "3")
+    assert code == 2 and "normal likelihood only" in err and "--no-noise" in err
+    argv = ["--run", str(student), "--directions", str(d), "--draws", "3", "--no-noise"]
+    assert _eval(capsys, *argv)[0] == 0  # the model's own spread needs no noise model
 
 
 def _oracle_model(path) -> str:
