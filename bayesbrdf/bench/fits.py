@@ -15,9 +15,9 @@ Metric (per material and model): ``log-RMSE = sqrt(mean((log(ρ_model + 1e-3) �
 log(ρ_source + 1e-3))²))`` over every valid value (all three channels) of the selected
 directions. Directions: the bin centres (θh, θd, φd) of the MERL 90×90×180 half-angle grid
 whose incident and outgoing directions both have θ < 80° (at the bin centre), where the
-reconstruction is valid (above the horizon, finite, >= 0; per channel); ``quick``: the same
-with every :data:`QUICK_PHI_STEP`-th φd bin only. No φd averaging: the models are evaluated
-bin by bin, as the published fits were.
+reconstruction is valid (above the horizon, finite, >= 0; per channel); ``phi_step=K`` keeps
+every K-th φd bin only (``quick``: :data:`QUICK_PHI_STEP`). No φd averaging: the models are
+evaluated bin by bin, as the published fits were.
 
 ``fits.csv`` (one row per material × model × estimate, with whether the run converged and
 whether it was a ``--quick`` run), ``fits.json`` (the medians and the share of materials
@@ -281,6 +281,7 @@ def bench_fits(
     abc_table: str | os.PathLike | None = None,
     sgd_table: str | os.PathLike | None = None,
     nbrdf_weights: str | os.PathLike | None = None,
+    phi_step: int | None = None,
     out: str | os.PathLike | None = None,
     log: Callable[[str], None] | None = None,
     command: str = "",
@@ -302,6 +303,9 @@ def bench_fits(
         :data:`bayesbrdf.physics.published.ABC_TABLE` and ``SGD_TABLE``).
     nbrdf_weights : path, optional
         The reconstructions' weights (default: the data home's).
+    phi_step : int, optional
+        Score every ``phi_step``-th φd bin (default 1, every bin; quick
+        :data:`QUICK_PHI_STEP`).
     out : path, optional
         Existing folder for ``fits.csv``, ``fits.json`` and ``fits.png``.
     log : callable, optional
@@ -327,6 +331,10 @@ def bench_fits(
     from bayesbrdf.physics.published import ABC_TABLE, SGD_TABLE, read_abc_table, read_sgd_table
 
     t0 = time.perf_counter()
+    if phi_step is None:
+        phi_step = QUICK_PHI_STEP if quick else 1
+    if isinstance(phi_step, bool) or not isinstance(phi_step, int) or not 1 <= phi_step <= 180:
+        raise BadInput(f"phi_step must be an integer from 1 to 180, got {phi_step!r}")
     folder = output_folder(out)
     weights = nbrdf_weights_path(nbrdf_weights)
     known = nbrdf_names(weights)
@@ -346,7 +354,6 @@ def bench_fits(
     }
     _check_published(tables, materials)
     outside = [str(r.path) for r in run_models if r.material not in materials]
-    phi_step = QUICK_PHI_STEP if quick else 1
     commit = _commit()
     if log is not None:  # every check passed: say what will be scored
         for r in run_models:
@@ -399,10 +406,11 @@ def bench_fits(
         "directions": (
             f"MERL bin centres (theta_h, theta_d, phi_d) of the 90x90x180 grid with theta_i, "
             f"theta_o < {MAX_THETA_DEG:g} deg at the bin centre"
-            + (f", every {phi_step}th phi_d bin" if phi_step > 1 else ", every bin")
+            + (f", every {phi_step}-th phi_d bin" if phi_step > 1 else ", every bin")
             + f" ({flat.size} bins), where the reconstruction is valid (per channel)"
         ),
         "n_bins": int(flat.size),
+        "phi_step": phi_step,
         "quick": bool(quick),
         "materials": materials,
         "n_materials": len(materials),

@@ -98,6 +98,12 @@ def _add_fits_arguments(parser: argparse.ArgumentParser) -> None:
         "the MAP and the posterior mean; --quick: 3 materials (and the runs') on every 9th "
         "phi_d bin",
     )
+    g.add_argument(
+        "--phi-step",
+        type=int,
+        metavar="K",
+        help="score every K-th phi_d bin of the MERL grid (default 1: every bin; --quick 9)",
+    )
     g.add_argument("--abc-table", metavar="CSV", help="ABC (Low 2012) table (default: data home)")
     g.add_argument(
         "--sgd-table", metavar="CSV", help="SGD (Bagher 2012) table (default: data home)"
@@ -248,7 +254,7 @@ def main(args: argparse.Namespace) -> int:
     """Run the chosen benchmark and print its figures."""
     from bayesbrdf.evaluation.plan import set_num_threads
 
-    for name in ("repeats", "max_steps", "walkers", "seeds"):
+    for name in ("repeats", "max_steps", "walkers", "seeds", "phi_step"):
         _positive(f"--{name.replace('_', '-')}", getattr(args, name))
     if args.ensembles is not None and args.ensembles < 2:
         raise BadInput(f"--ensembles must be >= 2 (nested R-hat), got {args.ensembles}")
@@ -292,6 +298,7 @@ def main(args: argparse.Namespace) -> int:
             quick=args.quick,
             abc_table=args.abc_table,
             sgd_table=args.sgd_table,
+            phi_step=args.phi_step,
             out=args.out,
             log=_log,
             command=_command_line(args),

@@ -128,6 +128,7 @@ def test_bad_input_is_one_line_and_writes_nothing(runs_dir, tmp_path, capsys, da
         (["--runs", str(empty)], "holds no .nc run file"),
         (["--runs", str(notrun)], "cannot read run file"),
         (["--runs", str(runs_dir), "--out", str(tmp_path / "missing")], "does not exist"),
+        (["--phi-step", "0"], "--phi-step must be >= 1"),
     ]
     import re
 
