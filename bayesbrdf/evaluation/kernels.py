@@ -11,8 +11,11 @@ walker times one *tile* of consecutive points; each task runs in stages over sma
 (channel-major, so that every inner loop is a plain elementwise loop that LLVM vectorises):
 
 1. specular φd means ``M = mean over the cell's φd samples of G / (4 cos θi cos θo)``, either
-   summed over the samples or read from the per-cell cubic spline in log α;
-2. the NDF ``D(θh)`` and the Fresnel factor ``F_c(θd)``;
+   summed over the samples or read from the per-cell cubic spline in log α; for the
+   ``tabulated`` NDF, summed over each row's nodes (its Gauss rule in t², or all its bins) with
+   ``cos θ Λ`` interpolated linearly on the walker's grid (uniform in sqrt(cos θ));
+2. the NDF ``D(θh)`` (``tabulated``: read from the walker's D at the scene's distinct θh)
+   and the Fresnel factor ``F_c(θd)``;
 3. the diffraction terms ``S_t = (1 + q_t x²)^e_t`` (one term per channel, or per channel and
    band), mixed into the channels with per-walker weights (amplitudes, band weights, 16π²/λ⁴);
 4. the sum ``ρ = kd/π + ks F D M + diffraction`` and, for the likelihood, ``log(ρ + ε)`` and the
@@ -57,6 +60,7 @@ __all__ = [
     "NDF_BECKMANN",
     "NDF_GGX",
     "NDF_NONE",
+    "NDF_TABULATED",
     "Data",
     "Points",
     "Samples",
@@ -66,11 +70,12 @@ __all__ = [
     "exp_",
     "log_",
     "run_plan",
+    "tabulated_walkers",
 ]
 
 # ---- switches (plain ints, so that one compiled kernel serves every model) -------------------
 
-NDF_NONE, NDF_GGX, NDF_BECKMANN = 0, 1, 2
+NDF_NONE, NDF_GGX, NDF_BECKMANN, NDF_TABULATED = 0, 1, 2, 3
 MASK_HEIGHT_CORRELATED, MASK_SEPARABLE = 0, 1
 FRESNEL_NONE, FRESNEL_SCHLICK, FRESNEL_CONDUCTOR, FRESNEL_DIELECTRIC, FRESNEL_FIXED = 0, 1, 2, 3, 4
 DIFF_NONE, DIFF_PSD, DIFF_RAYLEIGH_RICE = 0, 1, 2
@@ -80,6 +85,12 @@ MODE_RHO, MODE_COMPONENTS, MODE_LOGLIKE, MODE_POINTWISE, MODE_LOG_RHO = 0, 1, 2,
 _LOG_2PI = math.log(2.0 * math.pi)
 _INV_PI = 1.0 / math.pi
 _INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
+
+
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_PTR = np.zeros(1, dtype=np.int64)
+_NO_VALUES = np.zeros(0)
+_NO_TABLE = np.zeros((0, 0))
 
 
 class Switches(NamedTuple):
@@ -117,6 +128,7 @@ class Points(NamedTuple):
     up_frac: np.ndarray  # (R,) share of a row's samples with both directions above the horizon
     fixed_f: np.ndarray  # (3, n) Fresnel factor when it is parameter-free, else (3, 0)
     term_factor: np.ndarray  # (T, n) per-point factor of each diffraction term, else (0, 0)
+    th_index: np.ndarray = _NO_INDEX  # (n,) int64 column of Walkers.d_tab (tabulated), or (0,)
 
 
 class Samples(NamedTuple):
@@ -128,6 +140,16 @@ class Samples(NamedTuple):
     #: (n_intervals, 4, R) cubic coefficients of log M in log α (highest power first), or
     #: (0, 4, R) when the plan does not tabulate.
     coef: np.ndarray
+    #: ``tabulated`` NDF: nodes of row r are node_ptr[r] .. node_ptr[r + 1] (else (1,) zeros),
+    #: with weights, cosines, and grid cell (int64) and fraction of each cosine.
+    node_ptr: np.ndarray = _NO_PTR
+    node_w: np.ndarray = _NO_VALUES
+    node_ci: np.ndarray = _NO_VALUES
+    node_co: np.ndarray = _NO_VALUES
+    node_ii: np.ndarray = _NO_INDEX
+    node_fi: np.ndarray = _NO_VALUES
+    node_io: np.ndarray = _NO_INDEX
+    node_fo: np.ndarray = _NO_VALUES
 
 
 class Walkers(NamedTuple):
@@ -143,6 +165,8 @@ class Walkers(NamedTuple):
     e: np.ndarray  # (W, T)
     mix: np.ndarray  # (W, 3, T) channel c gets Σ_t mix[c, t] S_t
     sigma2: np.ndarray  # (W,) σ0²
+    d_tab: np.ndarray = _NO_TABLE  # (W, U) tabulated NDF: D at the distinct θh, else (W, 0)
+    c_lambda: np.ndarray = _NO_TABLE  # (W, G) tabulated NDF: cos θ Λ on the grid, else (W, 0)
 
 
 class Data(NamedTuple):
@@ -320,6 +344,77 @@ def direct_means(alphas, ndf, masking, smp, out, block, n_blocks):
         _direct_means(alphas[a], ndf, masking, smp, r0, min(chunk, n_rows - r0), out[a, r0:])
 
 
+@njit(**_JIT)
+def _tabulated_means(masking, smp, cl, r0, nr, out):
+    """``out[r] = Σ_k w_k G / (4 cos θi cos θo)`` over the nodes of rows r0..r0+nr.
+
+    ``cl`` (G,) is the walker's ``cos θ Λ`` grid, read at each node's precomputed cell and
+    fraction; the A-forms ``ci co + co cΛi + ci cΛo`` (height-correlated) and
+    ``(ci + cΛi)(co + cΛo)`` (separable) stay finite at the horizon.
+    """
+    for r in range(nr):
+        q = r0 + r
+        acc = 0.0
+        for k in range(smp.node_ptr[q], smp.node_ptr[q + 1]):
+            i, j = smp.node_ii[k], smp.node_io[k]
+            l_i = cl[i] + smp.node_fi[k] * (cl[i + 1] - cl[i])
+            l_o = cl[j] + smp.node_fo[k] * (cl[j + 1] - cl[j])
+            c_i, c_o = smp.node_ci[k], smp.node_co[k]
+            if masking == MASK_HEIGHT_CORRELATED:
+                acc += smp.node_w[k] / (4.0 * (c_i * c_o + c_o * l_i + c_i * l_o))
+            else:
+                acc += smp.node_w[k] / (4.0 * (c_i + l_i) * (c_o + l_o))
+        out[r] = acc
+
+
+@njit(nogil=True, **_JIT)
+def tabulated_walkers(full, basis_nodes, norm_weight, basis_points, beyond, c_lambda_t, d_tab, cl):
+    """Per walker: D at the distinct θh and ``cos θ Λ`` on the grid of a tabulated NDF.
+
+    ``log D = full @ basis − log Z`` with ``Z = norm_weight · exp(full @ basis_nodes)``
+    (max-shifted), ``cl = D_nodes @ c_lambda_t``. Serial plain loops: a BLAS call here would
+    start threads of its own on every likelihood call.
+
+    Parameters
+    ----------
+    full : (W, K) spline coefficients (c_0 = 0 included).
+    basis_nodes : (K, N) basis at the quadrature nodes; norm_weight : (N,).
+    basis_points : (K, U) basis at the distinct θh; beyond : (U,) bool, θh > π/2 (D = 0).
+    c_lambda_t : (N, G) the projected-area matrix, transposed.
+    d_tab : (W, U) and cl : (W, G) outputs.
+    """
+    n_w, n_k = full.shape
+    n_nodes, n_grid = c_lambda_t.shape
+    n_u = basis_points.shape[1]
+    s = np.empty(n_nodes)
+    for w in range(n_w):
+        s[:] = 0.0
+        for k in range(n_k):
+            ck = full[w, k]
+            for j in range(n_nodes):
+                s[j] += ck * basis_nodes[k, j]
+        top = s.max()
+        z = 0.0
+        for j in range(n_nodes):
+            s[j] = exp_(s[j] - top)
+            z += s[j] * norm_weight[j]
+        inv_z = 1.0 / z
+        log_z = top + math.log(z)
+        for g in range(n_grid):
+            cl[w, g] = 0.0
+        for j in range(n_nodes):
+            dj = s[j] * inv_z
+            if dj == 0.0:
+                continue
+            for g in range(n_grid):
+                cl[w, g] += dj * c_lambda_t[j, g]
+        for u in range(n_u):
+            acc = -log_z
+            for k in range(n_k):
+                acc += full[w, k] * basis_points[k, u]
+            d_tab[w, u] = 0.0 if beyond[u] else exp_(acc)
+
+
 # ---- one task: one walker, one tile of points ------------------------------------------------
 
 
@@ -385,7 +480,7 @@ def _dielectric(c, eta):
 
 
 @njit(**_JIT)
-def _ndf(sw, pts, alpha, p0, npt, out):
+def _ndf(sw, pts, wk, w, alpha, p0, npt, out):
     """``out[j] = D(θh)`` of points p0..p0+npt."""
     a2 = alpha * alpha
     if sw.ndf == NDF_GGX:
@@ -393,6 +488,9 @@ def _ndf(sw, pts, alpha, p0, npt, out):
             den = pts.sin2_h[p0 + j] + a2 * pts.cos2_h[p0 + j]
             d = a2 * _INV_PI / (den * den)
             out[j] = 0.0 if pts.d_zero[p0 + j] > 0.0 else d
+    elif sw.ndf == NDF_TABULATED:  # the plan put D at the distinct θh in d_tab
+        for j in range(npt):
+            out[j] = wk.d_tab[w, pts.th_index[p0 + j]]
     else:  # Beckmann, through its logarithm: underflows cleanly to 0
         log_norm = math.log(math.pi * a2)
         for j in range(npt):
@@ -496,7 +594,9 @@ def _task(sw, pts, smp, wk, data, eps, w, p0, npt, out, buf):
         r0 = pts.row_ptr[p0]
         nr = pts.row_ptr[p0 + npt] - r0
         alpha = wk.alpha[w]
-        if sw.table and wk.tab_i[w] >= 0:
+        if sw.ndf == NDF_TABULATED:
+            _tabulated_means(sw.masking, smp, wk.c_lambda[w], r0, nr, mbuf)
+        elif sw.table and wk.tab_i[w] >= 0:
             i, t = wk.tab_i[w], wk.tab_t[w]
             c3, c2, c1, c0 = smp.coef[i, 0], smp.coef[i, 1], smp.coef[i, 2], smp.coef[i, 3]
             for r in range(nr):
@@ -506,7 +606,7 @@ def _task(sw, pts, smp, wk, data, eps, w, p0, npt, out, buf):
                 mbuf[r] = exp_(mbuf[r])
         else:
             _direct_means(alpha, sw.ndf, sw.masking, smp, r0, nr, mbuf)
-        _ndf(sw, pts, alpha, p0, npt, dbuf)
+        _ndf(sw, pts, wk, w, alpha, p0, npt, dbuf)
         ks = wk.ks[w]
         for c in range(3):
             for j in range(npt):

@@ -26,6 +26,19 @@ The φd treatment of the specular lobe (``ReducedScene(phi_mode=...)``):
   length, each sampled at its mean φd with weight proportional to its length.
 - ``"all-bins"``: the direct mean over every valid bin (the slow reference).
 
+With the ``tabulated`` NDF (DESIGN §2.7) M depends on every spline coefficient, so no α
+spline exists. In ``"tabulated"`` mode each row instead gets a Gauss rule for the discrete
+measure of its valid bins in ``s = t²``, ``t = (cos θi − cos θo)/2`` (the integrand is even in
+t and ``cos θi, cos θo = c₀ ± t`` with c₀ fixed per row), built by Lanczos on the bins; its node
+count (1 … :data:`GAUSS_MAX_NODES`) is the smallest for which the mean of G/(4 cos θi cos θo)
+over a probe family (GGX and Beckmann, α from 0.005 to 1, two-lobe GGX mixtures, ring NDFs
+and draws of the spline prior) is within
+:data:`GAUSS_RTOL` relative of the all-bins mean; rows that need more keep all their bins.
+Per call the plan computes, vectorised over walkers, D at the scene's distinct θh and
+``cos θ Λ`` on :data:`C_LAMBDA_GRID` points uniform in sqrt(cos θ) (a matrix product with the
+projected-area matrix of :mod:`bayesbrdf.physics.tabulated`); the kernel sums each row's nodes
+with ``cos θ Λ`` interpolated linearly. In the other modes the nodes are the rows' samples.
+
 The ``rayleigh-rice`` lobe's φd dependence, the mean of cos θi cos θo, is parameter-free and
 always exact.
 
@@ -49,6 +62,9 @@ from bayesbrdf.physics.model import ModelSpec, parse_spectral
 from bayesbrdf.reduction import DEFAULT_EPS, RawSample, Reduced
 
 __all__ = [
+    "C_LAMBDA_GRID",
+    "GAUSS_MAX_NODES",
+    "GAUSS_RTOL",
     "PHI_MODES",
     "TABLE_ALPHA_RANGE",
     "TABLE_NODES",
@@ -66,6 +82,11 @@ PHI_MODES = ("tabulated", "quadrature", "all-bins")
 #: Nodes of the per-cell spline of log M in log α, and the α range it covers (DESIGN §4).
 TABLE_NODES = 48
 TABLE_ALPHA_RANGE = (1e-4, 1.0)
+#: Tabulated NDF: most Gauss nodes per row, their tolerance on the probe family, and the
+#: size of the per-walker ``cos θ Λ`` grid (uniform in sqrt(cos θ)).
+GAUSS_MAX_NODES = 32
+GAUSS_RTOL = 1e-4
+C_LAMBDA_GRID = 1025
 _RGB = ("R", "G", "B")
 #: Points per kernel task; fewer when a point has many diffraction terms (bands).
 _TILE = 256
@@ -398,6 +419,197 @@ class ReducedScene(_Scene):
         return samples
 
 
+# ---- φd nodes of a tabulated NDF --------------------------------------------------------------
+
+_NodeSet = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _no_nodes() -> dict[str, np.ndarray]:
+    """Empty node arrays (a plan without a tabulated NDF)."""
+    f, i = np.zeros(0), np.zeros(0, dtype=np.int64)
+    return dict(
+        node_ptr=np.zeros(1, dtype=np.int64),
+        node_w=f,
+        node_ci=f,
+        node_co=f,
+        node_ii=i,
+        node_fi=f,
+        node_io=i,
+        node_fo=f,
+    )
+
+
+def _sample_nodes(samples) -> _NodeSet:
+    """Every sample with weight > 0 of every row as a node: ``(node_ptr, w, ci, co)``."""
+    ci, co, w = (np.asarray(a).T for a in samples)  # (R, S)
+    keep = w > 0.0
+    ptr = np.concatenate([[0], np.cumsum(keep.sum(axis=1))]).astype(np.int64)
+    return ptr, w[keep], ci[keep], co[keep]
+
+
+def _probe_c_lambdas(n_knots: int) -> np.ndarray:
+    """``cos θ Λ`` functions of the probe family that sizes the Gauss rules (module docstring).
+
+    GGX and Beckmann at α from 0.005 to 1, three two-lobe GGX mixtures (``cos θ Λ`` is linear
+    in D, so a mixture's is the mixture of its lobes'), four ring NDFs (all mass at one θh,
+    the extreme points of the set of isotropic NDFs) and eight draws of the default spline
+    prior (fixed seed): together they span the shapes a fit visits. Returned as tables on
+    :data:`_PROBE_GRID` points uniform in sqrt(cos θ), shape (n_probes, _PROBE_GRID).
+    """
+    from bayesbrdf.inference.priors import default_priors
+    from bayesbrdf.physics.ndf import beckmann_lambda, ggx_lambda
+    from bayesbrdf.physics.tabulated import _backfacing_kernel, spline_ndf
+
+    c = np.linspace(0.0, 1.0, _PROBE_GRID) ** 2
+    c_pos = np.maximum(c, 1e-100)  # physics.ndf clips there: c Λ(c) is its limit at c = 0
+    tables = [c_pos * ggx_lambda(c_pos, a) for a in (0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1)]
+    tables += [c_pos * beckmann_lambda(c_pos, a) for a in (0.01, 0.05, 0.2, 1.0)]
+    for share, a1, a2 in ((0.5, 0.01, 0.2), (0.3, 0.03, 0.5), (0.7, 0.1, 1.0)):
+        tables.append(c_pos * (share * ggx_lambda(c_pos, a1) + (1 - share) * ggx_lambda(c_pos, a2)))
+    for deg in (30.0, 55.0, 75.0, 88.0):  # D = δ(θh − θ₀) / (2π cos θ₀ sin θ₀)
+        t0 = math.radians(deg)
+        tables.append(_backfacing_kernel(c, np.array(t0)) / (2.0 * math.pi * math.cos(t0)))
+    ndf = spline_ndf(n_knots)
+    names = [f"ndf_c{k}" for k in range(1, n_knots)]
+    draws = default_priors([*names, "ndf_tau"]).sample(np.random.default_rng(19), 24)
+    tables += [ndf.tabulated(coef).c_lambda(c) for coef in draws[:, :-1]]
+    # Every probe as a table on _PROBE_GRID points uniform in sqrt(cos θ) (_probe_cells).
+    return np.stack(tables)  # (n_probes, _PROBE_GRID)
+
+
+_PROBE_GRID = 16385
+
+
+def _probe_cells(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cell and fraction of cosines on the probe grid (uniform in sqrt(cos θ))."""
+    pos = np.sqrt(np.clip(c, 0.0, 1.0)) * (_PROBE_GRID - 1)
+    i = np.minimum(np.floor(pos), _PROBE_GRID - 2).astype(np.int64)
+    return i, pos - i
+
+
+def _probe_read(table: np.ndarray, cell: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    i, f = cell
+    return table[i] + f * (table[i + 1] - table[i])
+
+
+def _gauss_nodes(exact, masking: str, n_knots: int) -> _NodeSet:
+    """Per-row Gauss rules in t² sized on the probe family (module docstring).
+
+    The Jacobi matrix of each row's discrete measure is built by Lanczos (with full
+    reorthogonalisation, vectorised over rows), one order at a time; a row leaves the
+    iteration at the first order whose rule matches every probe within :data:`GAUSS_RTOL`
+    (or when the measure has no more distinct points: the rule is then the measure itself).
+    Rows still unmatched after :data:`GAUSS_MAX_NODES` keep all their bins.
+    """
+    from bayesbrdf.physics.tabulated import g_over_4cc
+
+    ci, co, w = (np.asarray(x, dtype=float) for x in exact)  # (S, R)
+    n_rows = w.shape[1]
+    probes = _probe_c_lambdas(n_knots)
+    ptr_all, w_all, ci_all, co_all = _sample_nodes(exact)
+    counts_all = np.diff(ptr_all)
+    mass = np.zeros(n_rows)
+    has = counts_all > 0
+    mass[has] = np.add.reduceat(w_all, ptr_all[:-1][has])
+    c0 = np.ones(n_rows)
+    c0[has] = np.add.reduceat(w_all * 0.5 * (ci_all + co_all), ptr_all[:-1][has]) / mass[has]
+    exact_means = np.zeros((len(probes), n_rows))
+    cell_i, cell_o = _probe_cells(ci_all), _probe_cells(co_all)
+    for i, p in enumerate(probes):
+        terms = w_all * g_over_4cc(
+            ci_all, co_all, _probe_read(p, cell_i), _probe_read(p, cell_o), masking
+        )
+        exact_means[i, has] = np.add.reduceat(terms, ptr_all[:-1][has])
+    # The valid samples of each row, packed to the top of (S', R) arrays.
+    rank = np.arange(w_all.size) - np.repeat(ptr_all[:-1], counts_all)
+    owner = np.repeat(np.arange(n_rows), counts_all)
+    t2 = np.zeros((int(counts_all.max(initial=1)), n_rows))
+    wp = np.zeros_like(t2)
+    t2[rank, owner] = (0.5 * (ci_all - co_all)) ** 2
+    wp[rank, owner] = w_all
+    s_lo = np.where(wp > 0, t2, np.inf).min(axis=0)
+    s_hi = np.where(wp > 0, t2, -np.inf).max(axis=0)
+
+    chosen = np.zeros(n_rows, dtype=np.int64)  # 0: no rule (all bins, or no mass)
+    rules: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    act = np.nonzero(mass > 0)[0]  # rows still in the iteration
+    t2a, wa = t2[:, act], wp[:, act]
+    qs = [np.sqrt(wa) / np.sqrt(mass[act])]
+    a = np.zeros((0, act.size))
+    b = np.zeros((0, act.size))
+    for n in range(1, GAUSS_MAX_NODES + 1):
+        r = t2a * qs[-1]
+        a = np.vstack([a, np.sum(r * qs[-1], axis=0)])
+        for qj in qs:  # full reorthogonalisation
+            r = r - np.sum(r * qj, axis=0) * qj
+        beta = np.sqrt(np.sum(r * r, axis=0))
+        last = beta <= 1e-10 * (np.max(t2a, axis=0) + 1e-300)  # no more distinct points
+        # The n-node rule of every active row: eigen-decomposition of its Jacobi matrix.
+        idx = np.arange(n)
+        jac = np.zeros((act.size, n, n))
+        jac[:, idx, idx] = a.T
+        if n > 1:
+            jac[:, idx[:-1], idx[1:]] = b.T
+            jac[:, idx[1:], idx[:-1]] = b.T
+        lam, vec = np.linalg.eigh(jac)
+        nodes = np.clip(lam, s_lo[act, None], s_hi[act, None])
+        weights = mass[act, None] * vec[:, 0, :] ** 2
+        t = np.sqrt(np.maximum(nodes, 0.0))
+        n_ci, n_co = c0[act, None] + t, c0[act, None] - t
+        ok = np.ones(act.size, dtype=bool)
+        cell_i, cell_o = _probe_cells(n_ci), _probe_cells(n_co)
+        for p, m_exact in zip(probes, exact_means, strict=True):
+            cl_i, cl_o = _probe_read(p, cell_i), _probe_read(p, cell_o)
+            approx = (weights * g_over_4cc(n_ci, n_co, cl_i, cl_o, masking)).sum(axis=1)
+            ref = m_exact[act]
+            ok &= np.abs(approx - ref) <= GAUSS_RTOL * np.abs(ref)
+        ok = (ok | last) & np.all(n_co > 0.0, axis=1)
+        chosen[act[ok]] = n
+        rules[n] = (act[ok], np.stack([weights[ok], n_ci[ok], n_co[ok]]))
+        keep = ~ok & ~last
+        act, t2a, wa = act[keep], t2a[:, keep], wa[:, keep]
+        a, b = a[:, keep], np.vstack([b, beta[None, :]])[:, keep]
+        qs = [q[:, keep] for q in qs] + [(r / np.where(beta > 0, beta, 1.0))[:, keep]]
+        if act.size == 0:
+            break
+    # Assemble: Gauss rows in row order, every other row with mass keeps all its bins.
+    counts = np.where(chosen > 0, chosen, counts_all)
+    ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    out = np.zeros((3, int(ptr[-1])))
+    for n, (rows, vals) in rules.items():
+        if rows.size:
+            out[:, ptr[rows, None] + np.arange(n)[None, :]] = vals
+    rest = np.nonzero((chosen == 0) & has)[0]
+    if rest.size:
+        src = np.concatenate([np.arange(ptr_all[r], ptr_all[r + 1]) for r in rest])
+        dst = np.concatenate([np.arange(ptr[r], ptr[r + 1]) for r in rest])
+        out[:, dst] = np.stack([w_all[src], ci_all[src], co_all[src]])
+    return ptr, out[0].copy(), out[1].copy(), out[2].copy()
+
+
+def _node_cells(node_set: _NodeSet) -> dict[str, np.ndarray]:
+    """The kernel's node arrays: weights, cosines, and their cells on the ``cos θ Λ`` grid."""
+    ptr, w, ci, co = node_set
+
+    def cell(c):
+        pos = np.sqrt(np.clip(c, 0.0, 1.0)) * (C_LAMBDA_GRID - 1)
+        i = np.minimum(np.floor(pos), C_LAMBDA_GRID - 2).astype(np.int64)
+        return np.ascontiguousarray(i), np.ascontiguousarray(pos - i)
+
+    ii, fi = cell(ci)
+    io, fo = cell(co)
+    return dict(
+        node_ptr=np.ascontiguousarray(ptr, dtype=np.int64),
+        node_w=np.ascontiguousarray(w, dtype=float),
+        node_ci=np.ascontiguousarray(ci, dtype=float),
+        node_co=np.ascontiguousarray(co, dtype=float),
+        node_ii=ii,
+        node_fi=fi,
+        node_io=io,
+        node_fo=fo,
+    )
+
+
 # ---- plans ----------------------------------------------------------------------------------
 
 
@@ -461,6 +673,7 @@ class Plan:
             self._bands = spectral_nodes(spec.spectral)
         self._setup_diffraction()
         cos_d = np.cos(scene.theta_d)
+        self._setup_tabulated()
         fixed_f, term_factor = self._setup_fresnel(cos_d)
         self._points = self._point_data(cos_d, fixed_f, term_factor)
         self._samples, self._table_nodes = self._setup_specular()
@@ -508,6 +721,49 @@ class Plan:
             self._n_terms = (3 if d == "diffraction-free" else 1) * n_bands
         else:
             self._n_terms = 1 if d == "diffraction-achromatic" else 3
+
+    def _setup_tabulated(self) -> None:
+        """A tabulated NDF: its spline, the scene's distinct θh and the ``cos θ Λ`` matrix."""
+        self._th_index = np.zeros(0, dtype=np.int64)
+        self._ndf_spline = None
+        if self.spec.specular != "tabulated":
+            return
+        from bayesbrdf.physics.tabulated import c_lambda_matrix, spline_ndf
+
+        k = self.spec.ndf_knots
+        # The spline is smooth on its knot spacing 1/(K - 3) in u: 8-node panels of half that
+        # integrate it to ~1e-12 (the physics default has 64 panels for narrow tabulated D).
+        ndf = spline_ndf(k, int(min(64, max(16, 2 * (k - 3)))))
+        self._ndf_spline = ndf
+        th_u, inverse = np.unique(self.scene.theta_h, return_inverse=True)
+        self._th_index = np.ascontiguousarray(inverse.ravel(), dtype=np.int64)
+        self._basis_points = np.ascontiguousarray(ndf.basis_theta(th_u).T)  # (K, U)
+        self._basis_nodes = np.ascontiguousarray(ndf.basis_nodes.T)  # (K, N)
+        self._ndf_cols = [self._col[n] for n in self.spec.ndf_coefficient_names]
+        v = np.linspace(0.0, 1.0, C_LAMBDA_GRID)
+        self._c_lambda_t = np.ascontiguousarray(c_lambda_matrix(v * v, ndf.quad).T)  # (N, G)
+        self._beyond = th_u > 0.5 * np.pi  # D = 0 there
+
+    def _tabulated_walkers(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(W, U) D at the distinct θh and (W, G) ``cos θ Λ`` on the grid, per walker."""
+        w = theta.shape[0]
+        if self._ndf_spline is None:
+            return np.zeros((w, 0)), np.zeros((w, 0))
+        full = np.zeros((w, len(self._ndf_cols) + 1))
+        full[:, 1:] = theta[:, self._ndf_cols]
+        d_tab = np.empty((w, self._basis_points.shape[1]))
+        c_lambda = np.empty((w, C_LAMBDA_GRID))
+        _kernels().tabulated_walkers(
+            full,
+            self._basis_nodes,
+            self._ndf_spline.quad.norm_weight,
+            self._basis_points,
+            self._beyond,
+            self._c_lambda_t,
+            d_tab,
+            c_lambda,
+        )
+        return d_tab, c_lambda
 
     def _setup_fresnel(self, cos_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fresnel code, and the parameter-free Fresnel of a fixed metal.
@@ -579,17 +835,31 @@ class Plan:
             up_frac=geo.up_frac,
             fixed_f=np.ascontiguousarray(fixed_f, dtype=float),
             term_factor=np.ascontiguousarray(term_factor, dtype=float),
+            th_index=self._th_index,
         )
 
     def _setup_specular(self):
-        """φd samples of the specular lobe (and the α spline in tabulated mode)."""
+        """φd samples of the specular lobe (and the α spline, or a tabulated NDF's nodes)."""
         geo = self.scene._geometry
         samples, coef, nodes = geo.exact, np.zeros((0, 4, geo.rr_mean.size)), None
         if self.spec.specular is not None and self.scene.phi_mode == "quadrature":
             samples = geo.quadrature
-        elif self.spec.specular is not None and self.scene.phi_mode == "tabulated":
+        elif self.spec.specular not in (None, "tabulated") and self.scene.phi_mode == "tabulated":
             nodes, coef = self._table(geo)
-        return _kernels().Samples(*samples, coef=coef), nodes
+        if self.spec.specular == "tabulated":
+            key = ("gauss", self.spec.masking, self.spec.ndf_knots)
+            if self.scene.phi_mode != "tabulated":
+                node_set = _sample_nodes(samples)
+            else:
+                if key not in geo.tables:
+                    geo.tables[key] = _gauss_nodes(
+                        geo.exact, self.spec.masking, self.spec.ndf_knots
+                    )
+                node_set = geo.tables[key]
+            node_arrays = _node_cells(node_set)
+        else:
+            node_arrays = _no_nodes()
+        return _kernels().Samples(*samples, coef=coef, **node_arrays), nodes
 
     def _table(self, geo: _Geometry):
         """The per-row cubic spline of log M in log α (built once per scene, NDF and masking).
@@ -621,7 +891,12 @@ class Plan:
 
     def _ndf_code(self) -> int:
         kn = _kernels()
-        codes = {None: kn.NDF_NONE, "ggx": kn.NDF_GGX, "beckmann": kn.NDF_BECKMANN}
+        codes = {
+            None: kn.NDF_NONE,
+            "ggx": kn.NDF_GGX,
+            "beckmann": kn.NDF_BECKMANN,
+            "tabulated": kn.NDF_TABULATED,
+        }
         return codes[self.spec.specular]
 
     def _masking_code(self) -> int:
@@ -702,6 +977,7 @@ class Plan:
             tab_i = np.where(inside, cell, -1).astype(np.int64)
             tab_t = np.where(inside, la - nodes[cell], 0.0)
         q, e, mix = self._diffraction_terms(theta)
+        d_tab, c_lambda = self._tabulated_walkers(theta)
         sigma2 = np.zeros(w) if sigma0 is None else np.asarray(sigma0, dtype=float) ** 2
         return kn.Walkers(
             kd_pi=np.ascontiguousarray(kd_pi),
@@ -714,6 +990,8 @@ class Plan:
             e=e,
             mix=mix,
             sigma2=np.ascontiguousarray(sigma2),
+            d_tab=d_tab,
+            c_lambda=c_lambda,
         )
 
     def _channel_wavelengths(self, theta: np.ndarray) -> np.ndarray:

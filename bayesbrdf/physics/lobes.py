@@ -147,15 +147,45 @@ def _specular(
 ) -> np.ndarray:
     """``ks F G D / (4 cos θi cos θo)``, shape ``above.shape + (3,)``."""
     ndf = cast(str, spec.specular)  # only called for a model with a specular lobe
-    d_fn, _ = NDFS[ndf]
-    alpha, ks = float(p["alpha"]), float(p["ks"])
-    d = d_fn(np.cos(theta_h), alpha)
-    g = smith_g(cos_i, cos_o, alpha, ndf=ndf, masking=spec.masking)
-    denom = 4.0 * np.where(above, cos_i * cos_o, 1.0)
-    geometric = np.where(above, ks * g * d / denom, 0.0)
+    ks = float(p["ks"])
+    if ndf == "tabulated":
+        geometric = ks * _tabulated_geometric(spec, p, theta_h, cos_i, cos_o, above)
+    else:
+        d_fn, _ = NDFS[ndf]
+        alpha = float(p["alpha"])
+        d = d_fn(np.cos(theta_h), alpha)
+        g = smith_g(cos_i, cos_o, alpha, ndf=ndf, masking=spec.masking)
+        denom = 4.0 * np.where(above, cos_i * cos_o, 1.0)
+        geometric = np.where(above, ks * g * d / denom, 0.0)
     return cast(
         np.ndarray, geometric[..., None] * _specular_fresnel(spec, p, np.cos(theta_d), lam_c)
     )
+
+
+def _tabulated_geometric(
+    spec: ModelSpec,
+    p: Mapping[str, float],
+    theta_h: np.ndarray,
+    cos_i: np.ndarray,
+    cos_o: np.ndarray,
+    above: np.ndarray,
+) -> np.ndarray:
+    """``D G / (4 cos θi cos θo)`` of a ``tabulated`` NDF (:mod:`bayesbrdf.physics.tabulated`).
+
+    D from the spline at θh, G from the tabulated ``cos θ Λ`` (cubic interpolant of the exact
+    projected-area integral) in the A-forms of :func:`~bayesbrdf.physics.tabulated.g_over_4cc`.
+    """
+    from bayesbrdf.physics.tabulated import g_over_4cc, spline_ndf
+
+    ndf = spline_ndf(spec.ndf_knots)
+    coef = np.array([float(p[n]) for n in spec.ndf_coefficient_names])
+    shape = above.shape
+    th = np.broadcast_to(theta_h, shape)
+    d = np.exp(ndf.log_d_theta(th.ravel(), coef)).reshape(shape)
+    tab = ndf.tabulated(coef)
+    ci, co = np.where(above, cos_i, 1.0), np.where(above, cos_o, 1.0)
+    gm = g_over_4cc(ci, co, tab.c_lambda(ci), tab.c_lambda(co), spec.masking)
+    return np.where(above, d * gm, 0.0)
 
 
 def _psd_parameters(

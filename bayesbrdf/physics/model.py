@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from bayesbrdf.core.errors import BadInput
+from bayesbrdf.physics.tabulated import DEFAULT_KNOTS, MIN_KNOTS
 
 __all__ = [
     "CHANNEL_AMPLITUDES",
@@ -19,6 +20,7 @@ __all__ = [
     "FRESNELS",
     "MASKINGS",
     "METALS",
+    "NDF_PRIOR_SCALE",
     "SPECULAR_EFFECTS",
     "ModelSpec",
     "parse_spectral",
@@ -26,7 +28,9 @@ __all__ = [
 
 #: Stiles & Burch (1955) primaries, as used by bsdfbenchmark/bbm's 2017-model re-implementation.
 DEFAULT_WAVELENGTHS = (0.645, 0.526, 0.444)
-SPECULAR_EFFECTS = ("ggx", "beckmann")
+SPECULAR_EFFECTS = ("ggx", "beckmann", "tabulated")
+#: Default half-normal scale of the smoothness scale ``ndf_tau`` of a ``tabulated`` NDF.
+NDF_PRIOR_SCALE = 3.0
 DIFFRACTION_EFFECTS = ("diffraction", "diffraction-achromatic", "diffraction-free", "rayleigh-rice")
 #: ``auto`` stands for ``diffraction`` included only when the derivative test calls for it.
 EFFECTS = ("lambert", *SPECULAR_EFFECTS, *DIFFRACTION_EFFECTS, "auto")
@@ -85,6 +89,12 @@ class ModelSpec:
         Sample ``ks`` with a conductor Fresnel (fixed to 1 by default).
     free_wavelengths : bool
         Sample the ratios λ_R/λ_G and λ_B/λ_G (λ_G stays fixed).
+    ndf_knots : int
+        ``tabulated`` only: K, the spline coefficients of log D (c_0 pinned; ``ndf_c1`` ...
+        ``ndf_c{K-1}`` sampled), >= 4 (:mod:`bayesbrdf.physics.tabulated`).
+    ndf_prior_scale : float
+        ``tabulated`` only: the half-normal scale of ``ndf_tau``, the sd of the second
+        differences of the coefficients (> 0).
 
     See Also
     --------
@@ -113,6 +123,8 @@ class ModelSpec:
     metal: str | None = None
     free_ks: bool = False
     free_wavelengths: bool = False
+    ndf_knots: int = DEFAULT_KNOTS
+    ndf_prior_scale: float = NDF_PRIOR_SCALE
     extra: dict = field(default_factory=dict, compare=False)
 
     @classmethod
@@ -154,6 +166,18 @@ class ModelSpec:
             if value not in valid:
                 raise BadInput(f"unknown {name} {value!r}; valid: {', '.join(valid)}")
         parse_spectral(self.spectral)
+        k = self.ndf_knots
+        if isinstance(k, bool) or not hasattr(k, "__index__") or k < MIN_KNOTS:
+            raise BadInput(
+                f"ndf_knots (--ndf-knots) must be an integer >= {MIN_KNOTS}, got {k!r}; "
+                f"e.g. {DEFAULT_KNOTS}"
+            )
+        scale = self.ndf_prior_scale
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale < 1e300:
+            raise BadInput(
+                f"ndf_prior_scale (--ndf-prior-scale) must be a finite number > 0, got "
+                f"{scale!r}; e.g. {NDF_PRIOR_SCALE}"
+            )
         if self.metal is not None:
             if self.metal not in METALS:
                 raise BadInput(f"unknown metal {self.metal!r}; valid: {', '.join(METALS)}")
@@ -178,7 +202,7 @@ class ModelSpec:
 
     @property
     def specular(self) -> str | None:
-        """The NDF of the specular lobe (``"ggx"``, ``"beckmann"``) or None."""
+        """The NDF of the specular lobe (``"ggx"``, ``"beckmann"``, ``"tabulated"``) or None."""
         return next((e for e in self.effects if e in SPECULAR_EFFECTS), None)
 
     @property
@@ -213,7 +237,8 @@ class ModelSpec:
         if self.has_lambert:
             names += [f"kd_{c}" for c in _RGB]
         if self.specular:
-            names.append("alpha")
+            if self.specular != "tabulated":
+                names.append("alpha")
             if self.ks_sampled:
                 names.append("ks")
             if self.fresnel == "schlick":
@@ -223,6 +248,9 @@ class ModelSpec:
                     names += [f"n_{c}", f"k_{c}"]
             elif self.fresnel == "dielectric":
                 names.append("eta")
+            if self.specular == "tabulated":
+                names += self.ndf_coefficient_names
+                names.append("ndf_tau")
         d = self.diffraction
         if d == "diffraction-free":
             for c in _RGB:
@@ -236,6 +264,13 @@ class ModelSpec:
         if self.free_wavelengths and d is not None:
             names += ["lambda_R_over_G", "lambda_B_over_G"]
         return tuple(names)
+
+    @property
+    def ndf_coefficient_names(self) -> tuple[str, ...]:
+        """``ndf_c1`` ... ``ndf_c{K-1}`` of a ``tabulated`` NDF (empty otherwise)."""
+        if self.specular != "tabulated":
+            return ()
+        return tuple(f"ndf_c{k}" for k in range(1, self.ndf_knots))
 
     def fixed_parameters(self) -> dict[str, float]:
         """Parameters the model uses but does not sample (e.g. ``ks = 1`` with a conductor)."""
@@ -293,6 +328,9 @@ class ModelSpec:
         """A JSON-ready description (the ``model`` part of truth files and run attrs)."""
         d = asdict(self)
         d.pop("extra")
+        if self.specular != "tabulated":  # keep the records of the other models as they were
+            d.pop("ndf_knots")
+            d.pop("ndf_prior_scale")
         d["model"] = self.name
         d.pop("effects")
         d["wavelengths"] = list(self.wavelengths)
@@ -309,6 +347,8 @@ class ModelSpec:
             "metal",
             "free_ks",
             "free_wavelengths",
+            "ndf_knots",
+            "ndf_prior_scale",
         }
         opts = {k: d[k] for k in keys if k in d}
         if "wavelengths" in d:
@@ -338,4 +378,5 @@ _PHYSICAL_LOWER = {
     "psd_c": (0.0, False),
     "lambda_R_over_G": (0.0, False),
     "lambda_B_over_G": (0.0, False),
+    "ndf_tau": (0.0, True),
 }
