@@ -174,6 +174,21 @@ def add_model_arguments(
         help="Smith masking-shadowing form (default %(default)s)",
     )
     g.add_argument(
+        "--ndf-knots",
+        type=int,
+        default=spec_default("ndf_knots"),
+        metavar="K",
+        help="tabulated NDF: spline coefficients of log D, >= 4 (default %(default)s)",
+    )
+    g.add_argument(
+        "--ndf-prior-scale",
+        type=float,
+        default=spec_default("ndf_prior_scale"),
+        metavar="S",
+        help="tabulated NDF: half-normal scale of the smoothness sd ndf_tau, > 0 "
+        "(default %(default)s)",
+    )
+    g.add_argument(
         "--metal",
         choices=METALS,
         help="fix n, k of a conductor from the tables (--fresnel conductor)",
@@ -210,6 +225,8 @@ def model_from_args(args: argparse.Namespace) -> "ModelSpec":
     options = {
         "fresnel": args.fresnel,
         "masking": args.masking,
+        "ndf_knots": args.ndf_knots,
+        "ndf_prior_scale": args.ndf_prior_scale,
         "metal": args.metal,
         "free_ks": args.free_ks,
         "channel_amplitudes": args.channel_amplitudes,

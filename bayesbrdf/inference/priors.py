@@ -51,12 +51,23 @@ Default priors (DESIGN §6; wavelength ratios and ``nu`` are this module's choic
   0.844; sRGB centroids 1.085 and 0.861; D65-weighted 1.113 and 0.840)
 - ``sigma0`` halfnormal(0.1); ``nu`` exponential with mean 10 shifted by 2 (support
   [2, inf)) when sampled, otherwise fixed at :data:`DEFAULT_NU` = 4.
+- ``tabulated`` NDF (DESIGN §2.7): ``ndf_tau`` halfnormal(``ndf_prior_scale``, the model
+  option, default 3) and the coefficients ``ndf_c1`` ... ``ndf_c{K-1}`` one joint prior, kind
+  ``rw2`` (identity coordinates): with ``c_0 = 0``, the second differences
+  ``c_k − 2 c_{k−1} + c_{k−2}`` (k = 2 … K−1) are independent ``Normal(0, ndf_tau²)`` and the
+  slope ``c_1 − c_0`` is ``Normal(slope_mu, slope_sigma²)`` = Normal(0, 8²) (log D of a
+  smooth isotropic NDF is flat at θh = 0, and 8 per knot spans its 5–25 fall to 90°), so the
+  prior, and with it the posterior, is proper. :class:`PriorSet` forms that joint term
+  from the ``rw2`` priors of its names; :meth:`Prior.logpdf` of one ``rw2`` prior is 0 (the
+  term belongs to the set). The ``rw2`` priors cannot be overridden in a TOML file; ``ndf_tau``
+  can.
 
 Overrides are checked against each parameter's physical domain (e.g. a ``normal`` prior on
 ``alpha`` would put mass on alpha <= 0 and is refused).
 """
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -65,6 +76,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesbrdf.core.errors import BadInput
+from bayesbrdf.physics.model import NDF_PRIOR_SCALE
 
 __all__ = [
     "DEFAULT_NU",
@@ -87,8 +99,14 @@ _KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "halfnormal": (("sigma",), ()),
     "truncnormal": (("mu", "sigma", "low", "high"), ()),
     "exponential": (("mu",), ("low",)),
+    # The joint smoothness prior of a tabulated NDF's coefficients (built by PriorSet only).
+    "rw2": (("slope_mu", "slope_sigma"), ()),
 }
-KINDS = tuple(_KEYS)
+#: The kinds a priors file may use.
+KINDS = tuple(k for k in _KEYS if k != "rw2")
+#: The slope prior ``c_1 − c_0 ~ Normal(mu, sigma²)`` of the ``rw2`` coefficients.
+RW2_SLOPE = {"slope_mu": 0.0, "slope_sigma": 8.0}
+_NDF_C = re.compile(r"ndf_c[1-9][0-9]*")
 
 _RGB = ("R", "G", "B")
 
@@ -116,8 +134,18 @@ _BASE: dict[str, str] = {
     "lambda_B_over_G": "lambda_B_over_G",
     "sigma0": "sigma0",
     "nu": "nu",
+    "ndf_tau": "ndf_tau",
 }
+#: The fixed parameter names (plus ``ndf_c1``, ``ndf_c2``, ... of a tabulated NDF).
 PARAMETER_NAMES = tuple(_BASE)
+
+
+def _base_of(name: str) -> str | None:
+    """Base name of a parameter (``kd_R`` -> ``kd``, ``ndf_c3`` -> ``ndf_c``), None if unknown."""
+    if _NDF_C.fullmatch(name):
+        return "ndf_c"
+    return _BASE.get(name)
+
 
 #: Default prior per base name, as (kind, params).
 _DEFAULTS: dict[str, tuple[str, dict[str, float]]] = {
@@ -135,6 +163,8 @@ _DEFAULTS: dict[str, tuple[str, dict[str, float]]] = {
     "lambda_B_over_G": ("uniform", {"low": 0.6, "high": 1.1}),
     "sigma0": ("halfnormal", {"sigma": 0.1}),
     "nu": ("exponential", {"mu": 10.0, "low": 2.0}),
+    "ndf_tau": ("halfnormal", {"sigma": NDF_PRIOR_SCALE}),
+    "ndf_c": ("rw2", RW2_SLOPE),
 }
 _RAYLEIGH_RICE_C = ("uniform", {"low": 1.05, "high": 10.0})
 
@@ -155,6 +185,8 @@ _DOMAIN: dict[str, tuple[float, bool, float]] = {
     "lambda_B_over_G": (0.0, False, math.inf),
     "sigma0": (0.0, True, math.inf),
     "nu": (0.0, False, math.inf),
+    "ndf_tau": (0.0, True, math.inf),
+    "ndf_c": (-math.inf, True, math.inf),
 }
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -221,6 +253,8 @@ class Prior:
                 raise BadInput(f"{kind} prior: {key} is NaN")
             if math.isinf(value) and not (kind == "truncnormal" and key in ("low", "high")):
                 raise BadInput(f"{kind} prior: {key} must be finite, got {value}")
+        if kind == "rw2" and p["slope_sigma"] <= 0:
+            raise BadInput(f"rw2 prior: slope_sigma must be > 0, got {p['slope_sigma']}")
         if "sigma" in p and p["sigma"] <= 0:
             raise BadInput(f"{kind} prior: sigma must be > 0, got {p['sigma']}")
         if kind == "exponential" and p["mu"] <= 0:
@@ -243,7 +277,7 @@ class Prior:
     def support(self) -> tuple[float, float]:
         """The closed interval ``(low, high)`` outside which the density is zero."""
         p = self.params
-        if self.kind == "normal":
+        if self.kind in ("normal", "rw2"):
             return (-math.inf, math.inf)
         if self.kind == "halfnormal":
             return (0.0, math.inf)
@@ -326,6 +360,8 @@ class Prior:
             out[ok] = lp + (math.log(2.0) if self.kind == "halfnormal" else 0.0)
         elif self.kind == "exponential":
             out[ok] = -math.log(p["mu"]) - (xv - p["low"]) / p["mu"]
+        elif self.kind == "rw2":  # the joint term is PriorSet's
+            out[ok] = 0.0
         return out
 
     def to_sampler(self, x: np.ndarray | float) -> np.ndarray:
@@ -386,6 +422,8 @@ class Prior:
             return np.abs(rng.normal(0.0, p["sigma"], size))
         if self.kind == "exponential":
             return p["low"] + rng.exponential(p["mu"], size)
+        if self.kind == "rw2":
+            raise ValueError("an rw2 prior is joint: draw it with PriorSet.sample")
         return self._sample_truncnormal(rng, size)
 
     def _sample_truncnormal(
@@ -437,6 +475,47 @@ class PriorSet:
             raise ValueError(f"priors do not match names: missing {missing}, extra {extra}")
         self.names: tuple[str, ...] = names
         self.priors: dict[str, Prior] = {n: priors[n] for n in names}
+        self._rw2 = self._rw2_block()
+
+    def _rw2_block(self) -> tuple[np.ndarray, int, float, float] | None:
+        """``(coefficient columns in k order, ndf_tau column, slope_mu, slope_sigma)``."""
+        cols = [i for i, n in enumerate(self.names) if self.priors[n].kind == "rw2"]
+        if not cols:
+            return None
+        ks = [int(self.names[i][len("ndf_c") :]) for i in cols]
+        order = np.argsort(ks)
+        if sorted(ks) != list(range(1, len(ks) + 1)) or "ndf_tau" not in self.names:
+            raise ValueError("rw2 priors need ndf_c1 ... ndf_cM and ndf_tau")
+        p = self.priors[self.names[cols[0]]].params
+        return (
+            np.asarray(cols)[order],
+            self.names.index("ndf_tau"),
+            p["slope_mu"],
+            p["slope_sigma"],
+        )
+
+    def rw2_log_density(self, x: np.ndarray) -> np.ndarray:
+        """The joint ``rw2`` term at natural values x (..., P): 0 without a tabulated NDF.
+
+        ``Σ_k log N(c_k − 2 c_{k−1} + c_{k−2}; 0, τ²) + log N(c_1 − c_0; slope_mu,
+        slope_sigma²)`` with ``c_0 = 0`` and τ = ``ndf_tau``; ``-inf`` for τ <= 0 or
+        non-finite input, never NaN.
+        """
+        x = self._last_axis(x, "x")
+        if self._rw2 is None:
+            return np.zeros(x.shape[:-1])
+        cols, tau_col, mu, sd = self._rw2
+        c = np.concatenate([np.zeros(x.shape[:-1] + (1,)), x[..., cols]], axis=-1)
+        tau = x[..., tau_col]
+        ok = np.all(np.isfinite(c), axis=-1) & np.isfinite(tau) & (tau > 0.0)
+        tau_s = np.where(ok, tau, 1.0)
+        c = np.where(ok[..., None], c, 0.0)
+        d2 = np.diff(c, 2, axis=-1)
+        with np.errstate(over="ignore"):
+            lp = -0.5 * np.sum((d2 / tau_s[..., None]) ** 2, axis=-1)
+        lp = lp - d2.shape[-1] * (np.log(tau_s) + _LOG_SQRT_2PI)
+        lp = lp - 0.5 * ((c[..., 1] - mu) / sd) ** 2 - math.log(sd) - _LOG_SQRT_2PI
+        return np.where(ok & ~np.isnan(lp), lp, -np.inf)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -517,11 +596,28 @@ class PriorSet:
         total = np.zeros(z.shape[:-1])
         for i, name in enumerate(self.names):
             total += self.priors[name].logpdf_sampler(z[..., i])
+        if self._rw2 is not None:  # identity coordinates: no Jacobian
+            with np.errstate(invalid="ignore"):
+                total = total + self.rw2_log_density(self.from_unconstrained(z))
+            total = np.where(np.isnan(total), -np.inf, total)
         return total
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """``n`` independent prior draws in natural units, shape (n, P)."""
-        return np.stack([self.priors[name].sample(rng, n) for name in self.names], axis=-1)
+        """``n`` prior draws in natural units, shape (n, P) (the ``rw2`` block jointly)."""
+        cols = [
+            np.zeros(n) if self.priors[name].kind == "rw2" else self.priors[name].sample(rng, n)
+            for name in self.names
+        ]
+        x = np.stack(cols, axis=-1)
+        if self._rw2 is not None:
+            idx, tau_col, mu, sd = self._rw2
+            tau = x[:, tau_col]
+            c_prev, c = np.zeros(n), rng.normal(mu, sd, n)
+            x[:, idx[0]] = c
+            for i in idx[1:]:
+                c_prev, c = c, 2.0 * c - c_prev + tau * rng.standard_normal(n)
+                x[:, i] = c
+        return x
 
     def to_dict(self) -> dict[str, dict]:
         """``{name: prior.to_dict()}`` in parameter order, for provenance."""
@@ -530,7 +626,7 @@ class PriorSet:
 
 def _check_names(names: Sequence[str], where: str) -> tuple[str, ...]:
     names = tuple(names)
-    unknown = [n for n in names if n not in _BASE]
+    unknown = [n for n in names if _base_of(n) is None]
     if unknown:
         raise BadInput(
             f"{where}: unknown parameter {unknown[0]!r}; valid names: {', '.join(PARAMETER_NAMES)}"
@@ -540,7 +636,7 @@ def _check_names(names: Sequence[str], where: str) -> tuple[str, ...]:
 
 def _check_domain(name: str, prior: Prior, rayleigh_rice: bool) -> None:
     """Refuse a prior that puts mass outside the parameter's physical domain."""
-    base = _BASE[name]
+    base = _base_of(name) or name
     low, inclusive, high = _DOMAIN[base]
     if rayleigh_rice and base == "psd_c":
         low, inclusive = 1.0, False
@@ -561,7 +657,12 @@ def _check_domain(name: str, prior: Prior, rayleigh_rice: bool) -> None:
         )
 
 
-def default_priors(names: Sequence[str], *, rayleigh_rice: bool = False) -> PriorSet:
+def default_priors(
+    names: Sequence[str],
+    *,
+    rayleigh_rice: bool = False,
+    ndf_prior_scale: float = NDF_PRIOR_SCALE,
+) -> PriorSet:
     """The default prior of every named parameter (module docstring; DESIGN §6).
 
     Parameters
@@ -570,6 +671,8 @@ def default_priors(names: Sequence[str], *, rayleigh_rice: bool = False) -> Prio
         Parameter names of DESIGN §2.6 (plus ``sigma0`` and ``nu``), in sampling order.
     rayleigh_rice : bool, default False
         Use c uniform [1.05, 10] for ``psd_c`` (the Rayleigh-Rice form needs c > 1).
+    ndf_prior_scale : float
+        The half-normal scale of ``ndf_tau`` (``ModelSpec.ndf_prior_scale``).
 
     Raises
     ------
@@ -579,15 +682,23 @@ def default_priors(names: Sequence[str], *, rayleigh_rice: bool = False) -> Prio
     names = _check_names(names, "default priors")
     priors = {}
     for name in names:
-        base = _BASE[name]
+        base = _base_of(name) or name  # _check_names refused unknown names
         kind, params = _DEFAULTS[base]
         if rayleigh_rice and base == "psd_c":
             kind, params = _RAYLEIGH_RICE_C
+        if base == "ndf_tau":
+            params = {"sigma": ndf_prior_scale}
         priors[name] = Prior(kind, dict(params))
     return PriorSet(names, priors)
 
 
-def load_priors(path: str | Path, names: Sequence[str], *, rayleigh_rice: bool = False) -> PriorSet:
+def load_priors(
+    path: str | Path,
+    names: Sequence[str],
+    *,
+    rayleigh_rice: bool = False,
+    ndf_prior_scale: float = NDF_PRIOR_SCALE,
+) -> PriorSet:
     """Default priors for ``names``, overridden by the ``[priors.NAME]`` tables of a TOML file.
 
     Parameters
@@ -596,6 +707,8 @@ def load_priors(path: str | Path, names: Sequence[str], *, rayleigh_rice: bool =
         A TOML file with only ``[priors.NAME]`` tables, each with ``kind`` and its keys.
     names : sequence of str
         The model's sampled parameters; the file may override any subset of them.
+    ndf_prior_scale : float
+        As in :func:`default_priors`.
     rayleigh_rice : bool, default False
         As in :func:`default_priors`; also requires an overriding ``psd_c`` prior to keep c > 1.
 
@@ -612,7 +725,7 @@ def load_priors(path: str | Path, names: Sequence[str], *, rayleigh_rice: bool =
     """
     path = Path(path)
     where = f"priors file {path}"
-    defaults = default_priors(names, rayleigh_rice=rayleigh_rice)
+    defaults = default_priors(names, rayleigh_rice=rayleigh_rice, ndf_prior_scale=ndf_prior_scale)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -640,10 +753,15 @@ def load_priors(path: str | Path, names: Sequence[str], *, rayleigh_rice: bool =
     for name, spec in table.items():
         here = f"{where}, [priors.{name}]"
         if name not in defaults.names:
-            hint = " (it is not sampled in this model)" if name in _BASE else ""
+            hint = " (it is not sampled in this model)" if _base_of(name) else ""
             raise BadInput(
                 f"{here}: unknown parameter {name!r}{hint}; valid for this model: "
                 f"{', '.join(defaults.names)}"
+            )
+        if _base_of(name) == "ndf_c":
+            raise BadInput(
+                f"{here}: the spline coefficients have one joint smoothness prior; set its "
+                "scale with [priors.ndf_tau] or --ndf-prior-scale instead"
             )
         if not isinstance(spec, dict):
             raise BadInput(f"{here}: must be a table with kind and its keys, like {example}")
@@ -651,7 +769,7 @@ def load_priors(path: str | Path, names: Sequence[str], *, rayleigh_rice: bool =
         kind = params.pop("kind", None)
         if kind is None:
             raise BadInput(f"{here}: missing 'kind'; one of {', '.join(KINDS)}")
-        if not isinstance(kind, str) or kind not in _KEYS:
+        if not isinstance(kind, str) or kind not in KINDS:
             raise BadInput(f"{here}: unknown kind {kind!r}; valid kinds: {', '.join(KINDS)}")
         try:
             prior = Prior(kind, params)

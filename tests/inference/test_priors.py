@@ -162,7 +162,7 @@ def test_to_unconstrained_refuses_values_outside_the_support():
 def test_coordinates_follow_the_design():
     names = list(PARAMETER_NAMES)
     ps = default_priors(names)
-    log_bases = ("alpha", "ks", "psd_A", "psd_b", "sigma0", "nu")
+    log_bases = ("alpha", "ks", "psd_A", "psd_b", "sigma0", "nu", "ndf_tau")
     for name in names:
         expect = "log" if name.startswith(log_bases) else "identity"
         assert ps[name].coordinate == expect, name
