@@ -17,7 +17,9 @@ load average before and its maximum during the run (sampled every second from
 ``/proc/loadavg``), and ``other_cpu_fraction``: the CPU time that processes other than the
 benchmark's own (scheduler, workers, batch client) used during the run, as a fraction of
 ``wall × CPUs`` (from ``/proc/stat`` and ``/proc/PID/stat``; None where ``/proc`` is absent).
-A run with ``other_cpu_fraction`` above a few per cent was disturbed and is worth repeating.
+A run with ``other_cpu_fraction`` above a few per cent was disturbed and is worth repeating;
+``ratio_at_equal_task_speed`` separates the cluster's own losses (dispatch, the last task's
+tail) from a slowdown of the tasks themselves.
 
 Importing this module is light (standard library only); distributed is imported by the
 functions that need it.
@@ -494,10 +496,16 @@ def bench_scaleout(
         python, platform), ``sources``, ``batch_args``, ``n_tasks``, ``runs`` (per cluster
         size: ``workers``, ``wall_s``, ``tasks_per_hour``, ``done``, ``failed``,
         ``task_wall_s`` (sum of the tasks' own wall times, from ``batch.json``),
+        ``busy_fraction`` (``task_wall_s / (workers × wall_s)``: how much of the time the
+        workers spent inside tasks),
         ``workers_used`` (distinct worker processes that ran a task), ``loadavg_before``,
         ``loadavg_max``, ``loadavg_mean``, ``other_cpu_fraction``, ``scheduler`` (its address),
         ``out``), ``ratio``
-        (tasks/hour of the last run over the first's; None with one run), ``same_summaries``
+        (tasks/hour of the last run over the first's; None with one run),
+        ``ratio_at_equal_task_speed`` (the ratio of ``workers × busy_fraction``: what ``ratio``
+        would be if a task took as long in both runs, i.e. the dispatch and tail losses alone,
+        without what other load or the workers' contention for memory did to each task's
+        speed), ``same_summaries``
         (every run's ``summary.csv`` identical: the numbers do not depend on the cluster) and
         ``command`` (the batch command line of the first run).
 
@@ -567,6 +575,7 @@ def bench_scaleout(
             "done": done,
             "failed": sum(t["status"] == "failed" for t in tasks),
             "task_wall_s": sum(float(t.get("wall_s") or 0.0) for t in tasks),
+            "busy_fraction": None,
             "workers_used": len(
                 {(t["worker"]["host"], t["worker"]["pid"]) for t in tasks if t.get("worker")}
             ),
@@ -575,6 +584,7 @@ def bench_scaleout(
             "scheduler": address,
             "out": str(runs),
         }
+        entry["busy_fraction"] = entry["task_wall_s"] / (n * run["wall_s"])
         result["runs"].append(entry)
         summaries.append((runs / "summary.csv").read_text())
         if log is not None:
@@ -586,6 +596,11 @@ def bench_scaleout(
     result["ratio"] = (
         last["tasks_per_hour"] / first["tasks_per_hour"]
         if len(result["runs"]) > 1 and first["tasks_per_hour"] > 0
+        else None
+    )
+    result["ratio_at_equal_task_speed"] = (
+        (last["workers"] * last["busy_fraction"]) / (first["workers"] * first["busy_fraction"])
+        if len(result["runs"]) > 1 and first["busy_fraction"] > 0
         else None
     )
     result["same_summaries"] = all(s == summaries[0] for s in summaries)
@@ -610,6 +625,7 @@ def scaleout_text(result: dict[str, Any]) -> str:
     if result["ratio"] is not None:
         lines.append(
             f"  throughput ratio {result['runs'][-1]['workers']}/{result['runs'][0]['workers']}:"
-            f" {result['ratio']:.2f}; summaries identical: {result['same_summaries']}"
+            f" {result['ratio']:.2f} ({result['ratio_at_equal_task_speed']:.2f} at equal task"
+            f" speed); summaries identical: {result['same_summaries']}"
         )
     return "\n".join(lines)

@@ -25,6 +25,8 @@ def test_one_task_on_one_worker(tmp_path):
     assert (run["workers"], run["done"], run["failed"], run["workers_used"]) == (1, 1, 0, 1)
     assert run["tasks_per_hour"] == pytest.approx(3600.0 / run["wall_s"], rel=1e-12)
     assert 0 < run["task_wall_s"] < run["wall_s"]  # the task's own time is inside the command's
+    assert run["busy_fraction"] == pytest.approx(run["task_wall_s"] / run["wall_s"], rel=1e-12)
+    assert result["ratio_at_equal_task_speed"] is None
     assert result["ratio"] is None and result["same_summaries"] is True
     other = run["other_cpu_fraction"]
     assert other is None or 0.0 <= other <= 1.0
