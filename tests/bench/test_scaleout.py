@@ -14,6 +14,7 @@ CHEAP = ["--model", "lambert+ggx", "--quick", "--max-steps", "60", "--walkers", 
          "--ensembles", "2", "--det-prior-weight", "0"]  # fmt: skip
 
 
+@pytest.mark.slow  # 12-55 s: a scheduler, a worker and a batch command start, on a shared machine
 def test_one_task_on_one_worker(tmp_path):
     pytest.importorskip("distributed")
     lines = []
