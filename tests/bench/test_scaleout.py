@@ -14,7 +14,7 @@ CHEAP = ["--model", "lambert+ggx", "--quick", "--max-steps", "60", "--walkers", 
          "--ensembles", "2", "--det-prior-weight", "0"]  # fmt: skip
 
 
-@pytest.mark.slow  # 12-55 s: a scheduler, a worker and a batch command start, on a shared machine
+@pytest.mark.slow  # 55 s at load 11 on 2 cores: a scheduler, a worker and a batch command start
 def test_one_task_on_one_worker(tmp_path):
     pytest.importorskip("distributed")
     lines = []
