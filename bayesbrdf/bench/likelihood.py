@@ -5,7 +5,11 @@ MERL grid, 3 channels, ``lambert+ggx+diffraction`` with Schlick Fresnel at the e
 wavelengths, K = 4 φd samples per cell. ``ns_per_point`` is the median time of one vectorised
 call of the model plus its Gaussian log-likelihood (log, residual, sum), divided by
 32 × 8100 × 3; ``ns_per_point_default`` is the same for the default φd treatment (the exact
-α-tabulated mean). The data are synthetic: the model evaluated with
+α-tabulated mean). ``ns_per_point_tabulated`` times ``lambert+tabulated+diffraction`` (the
+tabulated NDF, DESIGN §2.7, with its default per-row Gauss rules) on the same data and
+walkers, its coefficients the spline closest to the truth's GGX (jittered like the others), in
+the same run as the GGX figures; ``tabulated_over_default`` is the ratio of the two default-mode
+figures. The data are synthetic: the model evaluated with
 :func:`bayesbrdf.physics.lobes.evaluate` on every MERL bin, with 1 % multiplicative noise,
 reduced with :func:`bayesbrdf.reduction.reduce_table` (no θd cut and no variance mask, so that
 almost every cell is a point).
@@ -21,10 +25,12 @@ from bayesbrdf.core.errors import BadInput
 from bayesbrdf.physics.model import ModelSpec
 from bayesbrdf.reduction import Reduced
 
-__all__ = ["BENCH_MODEL", "BENCH_TRUTH", "bench_likelihood", "bench_reduced"]
+__all__ = ["BENCH_MODEL", "BENCH_TRUTH", "TABULATED_MODEL", "bench_likelihood", "bench_reduced"]
 
 #: The workload's model and the parameters of its synthetic data.
 BENCH_MODEL = "lambert+ggx+diffraction"
+#: The tabulated-NDF model timed beside it.
+TABULATED_MODEL = "lambert+tabulated+diffraction"
 BENCH_TRUTH = {
     "kd_R": 0.10,
     "kd_G": 0.08,
@@ -71,6 +77,27 @@ def _walkers(names: tuple[str, ...], n: int, rng: np.random.Generator) -> np.nda
     f0 = [i for i, k in enumerate(names) if k.startswith("F0")]
     theta[:, f0] = np.minimum(theta[:, f0], 1.0)
     return theta
+
+
+def _tabulated_walkers(spec, theta, names, rng) -> np.ndarray:
+    """Walkers of the tabulated model: the GGX walkers' other parameters, spline ~ truth's D."""
+    from bayesbrdf.physics.ndf import ggx_d
+    from bayesbrdf.physics.tabulated import spline_ndf
+
+    coef = spline_ndf(spec.ndf_knots).fit(
+        lambda th: np.log(ggx_d(np.cos(th), BENCH_TRUTH["alpha"]))
+    )
+    col = {k: i for i, k in enumerate(names)}
+    out = np.empty((theta.shape[0], len(spec.parameter_names)))
+    for j, name in enumerate(spec.parameter_names):
+        if name in col:
+            out[:, j] = theta[:, col[name]]
+        elif name == "ndf_tau":
+            out[:, j] = 1.0
+        else:
+            k = int(name[len("ndf_c") :]) - 1
+            out[:, j] = coef[k] + 0.02 * rng.standard_normal(theta.shape[0])
+    return out
 
 
 def _timed(fn, repeats: int) -> dict:
@@ -132,6 +159,7 @@ def bench_likelihood(
     seed: int = 0,
     K: int = 4,
     numpy_path: bool = True,
+    tabulated: bool = True,
 ) -> dict:
     """Time the likelihood of the standard workload (DESIGN §8).
 
@@ -147,6 +175,8 @@ def bench_likelihood(
         φd samples per cell of the quadrature workload.
     numpy_path : bool
         Also time a plain numpy version of the quadrature likelihood (and compare results).
+    tabulated : bool
+        Also time ``lambert+tabulated+diffraction`` (default φd mode) on the same workload.
 
     Returns
     -------
@@ -206,6 +236,19 @@ def bench_likelihood(
             "numpy": np.__version__,
         },
     }
+    if tabulated:
+        t_spec = ModelSpec.parse(TABULATED_MODEL)
+        t_theta = _tabulated_walkers(t_spec, theta, spec.parameter_names, rng)
+        t0 = time.perf_counter()
+        scene = ReducedScene(reduced)
+        plan = compile_plan(t_spec, scene, eps=reduced.eps)
+        setup = time.perf_counter() - t0
+        data = plan.gaussian(scene.y, scene.s2_noise, scene.channel_mask)
+        timings["tabulated"] = _timed(lambda: data.loglike(t_theta, sigma0), repeats)
+        timings["tabulated"]["setup_s"] = setup
+        out["ns_per_point_tabulated"] = timings["tabulated"]["median_s"] / per_call * 1e9
+        out["tabulated_over_default"] = out["ns_per_point_tabulated"] / out["ns_per_point_default"]
+        out["workload"]["tabulated_model"] = TABULATED_MODEL
     if numpy_path:
         scene = scenes["quadrature"]
         args = (theta, sigma0, scene.y, scene.s2_noise, scene.channel_mask, reduced.eps)

@@ -8,6 +8,17 @@ below the horizon at the bin angle. Everything needed to reproduce it is its *tr
 ``convention``, ``noise``, ``seed`` and ``parameters`` by the names of DESIGN §2.6.
 
 Every preset's parameters lie strictly inside the default priors of DESIGN §6.
+
+A truth may also give ``ndf_mixture``, a list of ``[weight, alpha]`` GGX lobes (weights
+summing to 1): the specular lobe then has that normalised mixture as its D, and its Smith
+masking is computed from that D by the tabulated machinery of
+:mod:`bayesbrdf.physics.tabulated` (the model must be ``tabulated``; its ``ndf_c*``
+parameters are then the least-squares closest spline, :meth:`SplineNdf.fit`, recorded for
+reference but not used to synthesise): a truth outside the spline family.
+
+The preset ``two-lobe-diffraction`` has an NDF that is neither GGX nor Beckmann, inside the
+family: the ``tabulated`` spline (K = 10) closest to the mixture 0.6 GGX(0.05) + 0.4 GGX(0.3)
+(so that its true D is defined exactly, and ``evaluate`` is its noiseless model).
 """
 
 import json
@@ -31,7 +42,10 @@ __all__ = [
     "PRESETS",
     "Preset",
     "TRUTH_KEYS",
+    "TWO_LOBES",
     "check_parameter_values",
+    "mixture_coefficients",
+    "mixture_d",
     "preset_truth",
     "read_params_file",
     "spec_from_truth",
@@ -50,9 +64,19 @@ MODEL_OPTION_KEYS = (
     "metal",
     "free_ks",
     "free_wavelengths",
+    "ndf_knots",
+    "ndf_prior_scale",
 )
 #: Every key a truth / params file may hold.
-TRUTH_KEYS = ("preset", *MODEL_OPTION_KEYS, "convention", "noise", "seed", "parameters")
+TRUTH_KEYS = (
+    "preset",
+    *MODEL_OPTION_KEYS,
+    "convention",
+    "noise",
+    "seed",
+    "parameters",
+    "ndf_mixture",
+)
 
 
 @dataclass(frozen=True)
@@ -77,6 +101,9 @@ class Preset:
         Model options (see :class:`bayesbrdf.physics.model.ModelSpec`).
     wavelengths : tuple of float
         Effective wavelengths (µm).
+    ndf_mixture : tuple of (weight, alpha) or None
+        A GGX mixture as the true D (module docstring); ``tabulated`` models only; the
+        ``ndf_c*`` parameters should then be its closest spline (:func:`mixture_coefficients`).
     """
 
     name: str
@@ -90,6 +117,7 @@ class Preset:
     channel_amplitudes: str = "shared"
     spectral: str = "effective"
     wavelengths: tuple[float, float, float] = DEFAULT_WAVELENGTHS
+    ndf_mixture: tuple[tuple[float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
@@ -111,7 +139,7 @@ class Preset:
     ) -> dict:
         """The truth dict of this preset (with optional noise and seed overrides)."""
         spec = self.spec
-        return _truth_dict(
+        truth = _truth_dict(
             spec,
             {n: float(self.parameters[n]) for n in spec.parameter_names},
             noise=self.noise if noise is None else noise,
@@ -119,11 +147,59 @@ class Preset:
             convention=convention,
             preset=self.name,
         )
+        if self.ndf_mixture is not None:
+            truth["ndf_mixture"] = [[float(w), float(a)] for w, a in self.ndf_mixture]
+        return truth
 
 
 def _rgb(name: str, values: Iterable[float]) -> dict[str, float]:
     return {f"{name}_{c}": float(v) for c, v in zip("RGB", values, strict=True)}
 
+
+def mixture_d(mixture: Iterable[tuple[float, float]], cos_h: np.ndarray) -> np.ndarray:
+    """D of a normalised GGX mixture ``[(weight, alpha), ...]`` at ``cos_h`` (1/sr)."""
+    from bayesbrdf.physics.ndf import ggx_d
+
+    out = np.zeros(np.shape(cos_h))
+    for w, a in mixture:
+        out = out + float(w) * ggx_d(cos_h, float(a))
+    return out
+
+
+def mixture_coefficients(mixture: Iterable[tuple[float, float]], n_knots: int) -> np.ndarray:
+    """The spline coefficients (K − 1,) closest to log D of a GGX mixture (least squares)."""
+    from bayesbrdf.physics.tabulated import spline_ndf
+
+    return spline_ndf(n_knots).fit(lambda th: np.log(mixture_d(mixture, np.cos(th))))
+
+
+def _check_mixture(mixture: object, spec: ModelSpec, where: str) -> tuple:
+    if spec.specular != "tabulated":
+        raise BadInput(f"{where}: 'ndf_mixture' needs the tabulated NDF, not {spec.specular}")
+    ok = isinstance(mixture, list | tuple) and len(mixture) > 0
+    lobes = []
+    for lobe in mixture if isinstance(mixture, list | tuple) else ():
+        if not (isinstance(lobe, list | tuple) and len(lobe) == 2):
+            ok = False
+            break
+        w, a = lobe
+        if isinstance(w, bool) or isinstance(a, bool) or not isinstance(w, int | float):
+            ok = False
+            break
+        if not isinstance(a, int | float) or not (0 < w <= 1 and 0 < a <= 1):
+            ok = False
+            break
+        lobes.append((float(w), float(a)))
+    if not ok or abs(sum(w for w, _ in lobes) - 1.0) > 1e-9:
+        raise BadInput(
+            f"{where}: 'ndf_mixture' must be a list of [weight, alpha] with weights in (0, 1] "
+            "summing to 1 and alpha in (0, 1], e.g. [[0.6, 0.05], [0.4, 0.3]]"
+        )
+    return tuple(lobes)
+
+
+#: The GGX mixture the ``two-lobe-diffraction`` preset's spline NDF is fitted to.
+TWO_LOBES = ((0.6, 0.05), (0.4, 0.3))
 
 _METAL_LIKE = {
     **_rgb("kd", (0.02, 0.015, 0.01)),
@@ -193,6 +269,32 @@ PRESETS: dict[str, Preset] = {
             seed=105,
         ),
         Preset(
+            name="two-lobe-diffraction",
+            description="the metal with a two-lobe NDF (the spline closest to 0.6 GGX(0.05) + "
+            "0.4 GGX(0.3): neither GGX nor Beckmann; masking from its own D) and diffraction",
+            model="lambert+tabulated+diffraction",
+            parameters={
+                **_rgb("kd", (0.02, 0.015, 0.01)),
+                "ks": 1.0,
+                **_rgb("F0", (0.9, 0.7, 0.5)),
+                # mixture_coefficients(TWO_LOBES, 10) to 1e-6 (tested).
+                **{
+                    f"ndf_c{k}": c
+                    for k, c in enumerate(
+                        (0.245489, -0.093347, -3.880637, -4.871162, -6.413834)
+                        + (-7.576355, -8.493164, -8.696079, -8.71652),
+                        start=1,
+                    )
+                },
+                "ndf_tau": 1.0,
+                "psd_A": 5.0,
+                "psd_b": 2.0,
+                "psd_c": 2.5,
+            },
+            noise=0.02,
+            seed=107,
+        ),
+        Preset(
             name="sharp",
             description="a polished metal, α = 2e-3, with a moderate diffraction lobe",
             model="lambert+ggx+diffraction",
@@ -225,7 +327,7 @@ def _truth_dict(
     if preset is not None:
         truth["preset"] = preset
     model = spec.to_dict()
-    truth.update({k: model[k] for k in MODEL_OPTION_KEYS})
+    truth.update({k: model[k] for k in MODEL_OPTION_KEYS if k in model})
     truth.update(
         convention=convention,
         noise=float(noise),
@@ -303,12 +405,16 @@ def _grid_table(
     seed: int,
     convention: str,
     provenance: dict,
+    mixture: tuple | None = None,
 ) -> BRDFTable:
     if convention not in CONVENTIONS:
         raise BadInput(f"unknown bin convention {convention!r}; use one of {CONVENTIONS}")
     theta_h, theta_d, phi_d = bin_angles(convention)
     th, td, pd = theta_h[:, None, None], theta_d[None, :, None], phi_d[None, None, :]
-    rho = evaluate(spec, params, th, td, pd)
+    if mixture is None:
+        rho = evaluate(spec, params, th, td, pd)
+    else:
+        rho = _mixture_rho(spec, params, mixture, th, td, pd)
     above = both_above_horizon(th, td, pd)
     if noise > 0:
         z = np.random.default_rng(seed).standard_normal(rho.shape)
@@ -318,6 +424,39 @@ def _grid_table(
     if not np.all(np.isfinite(values)):
         raise BadInput("the model gives non-finite values on the MERL grid; check parameters")
     return BRDFTable(values=values, mask=mask, convention=convention, provenance=provenance)
+
+
+def _mixture_rho(
+    spec: ModelSpec,
+    params: Mapping[str, float],
+    mixture: tuple[tuple[float, float], ...],
+    th: np.ndarray,
+    td: np.ndarray,
+    pd: np.ndarray,
+) -> np.ndarray:
+    """ρ of a model whose specular D is a GGX mixture, with the mixture's own masking."""
+    from bayesbrdf.physics.fresnel import fresnel_schlick
+    from bayesbrdf.physics.geometry import cos_theta_io
+    from bayesbrdf.physics.lobes import evaluate_components
+    from bayesbrdf.physics.tabulated import TabulatedNdf, g_over_4cc
+
+    if spec.fresnel != "schlick":
+        raise BadInput("'ndf_mixture' truths use a Schlick Fresnel")
+    parts = evaluate_components(spec, params, th, td, pd)
+    shape = parts["specular"].shape
+    ci, co = (np.broadcast_to(c, shape[:-1]) for c in cos_theta_io(th, td, pd))
+    above = (ci > 0.0) & (co > 0.0)
+    ci_s, co_s = np.where(above, ci, 1.0), np.where(above, co, 1.0)
+    tab = TabulatedNdf.from_function(lambda c: mixture_d(mixture, c), normalise=False)
+    gm = g_over_4cc(ci_s, co_s, tab.c_lambda(ci_s), tab.c_lambda(co_s), spec.masking)
+    d = mixture_d(mixture, np.cos(np.broadcast_to(th, shape[:-1])))
+    f0 = np.array([float(params[f"F0_{c}"]) for c in "RGB"])
+    f = fresnel_schlick(np.cos(np.broadcast_to(td, shape[:-1]))[..., None], f0)
+    parts["specular"] = np.where(above, float(params["ks"]) * d * gm, 0.0)[..., None] * f
+    total = np.zeros(shape)
+    for v in parts.values():
+        total += v
+    return total
 
 
 def table_from_truth(
@@ -370,8 +509,12 @@ def table_from_truth(
     full = _truth_dict(
         spec, params, noise=noise, seed=seed, convention=convention, preset=truth.get("preset")
     )
+    mixture = None
+    if "ndf_mixture" in truth:
+        mixture = _check_mixture(truth["ndf_mixture"], spec, where)
+        full["ndf_mixture"] = [list(lobe) for lobe in mixture]
     provenance = {"kind": "synthetic", "preset": truth.get("preset"), "truth": full}
-    return _grid_table(spec, params, noise, seed, convention, provenance)
+    return _grid_table(spec, params, noise, seed, convention, provenance, mixture)
 
 
 def synthetic_table(

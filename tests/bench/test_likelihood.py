@@ -20,8 +20,16 @@ def test_bench_likelihood_json(capsys):
     assert (wl["model"], wl["walkers"], wl["channels"], wl["K"]) == (BENCH_MODEL, 32, 3, 4)
     assert (wl["fresnel"], wl["spectral"]) == ("schlick", "effective")
     assert wl["n_points"] > 0.95 * 8100  # the reduced grid, nearly every cell
-    for key in ("ns_per_point", "ns_per_point_default", "ns_per_point_numpy", "cpu_ns_per_point"):
+    for key in (
+        "ns_per_point",
+        "ns_per_point_default",
+        "ns_per_point_numpy",
+        "cpu_ns_per_point",
+        "ns_per_point_tabulated",
+    ):
         assert r[key] > 0
+    assert wl["tabulated_model"] == "lambert+tabulated+diffraction"
+    assert r["tabulated_over_default"] == r["ns_per_point_tabulated"] / r["ns_per_point_default"]
     # The compiled plan and the plain numpy path agree on the same workload.
     assert r["max_abs_diff_vs_numpy"] < 1e-6
     assert r["machine"]["threads"] == 2 and r["repeats"] == 2

@@ -24,6 +24,7 @@ PRIORS = {
     "psd_A": (1e-6, 1e4),
     "psd_b": (0.01, 500.0),
     "psd_c": (0.05, 10.0),
+    "ndf_tau": (0.0, np.inf),
 }
 LAM = np.array([0.645, 0.526, 0.444])
 
@@ -59,11 +60,14 @@ def test_presets_are_strictly_inside_the_default_priors():
     assert len(set(seeds)) == len(seeds)
     for name, p in PRESETS.items():
         spec = p.spec
-        assert set(p.parameters) == set(spec.parameter_names), name
-        assert spec.has_lambert and spec.specular == "ggx", name
+        params = p.parameters
+        assert set(params) == set(spec.parameter_names), name
+        assert spec.has_lambert and spec.specular in ("ggx", "tabulated"), name
         assert spec.fresnel == "schlick" and spec.masking == "height-correlated"
         assert 0.01 <= p.noise <= 0.02
-        for k, v in p.parameters.items():
+        for k, v in params.items():
+            if k.startswith("ndf_c"):  # unbounded, under the joint smoothness prior
+                continue
             low, high = PRIORS[base(k)]
             assert low < v < high, (name, k, v)
     assert PRESETS["sharp"].parameters["alpha"] == 2e-3
