@@ -5,6 +5,8 @@ evaluators are tested against it. For channel c ∈ {R, G, B} (DESIGN §2.1):
 
     ρ_c = kd_c/π + ks F_c(θd) G(θi, θo) D(θh) / (4 cos θi cos θo) + S_c
 
+where, for the ``tabulated`` NDF, D is the normalised spline of
+:mod:`bayesbrdf.physics.tabulated` and G comes from its own ``cos θ Λ`` (DESIGN §2.7), and
 with ``S_c`` the diffraction effect of the model (x = 2 sin θh cos θd, λ in µm):
 
 - ``diffraction``: ``psd_A · (1 + psd_b² f_c²)^(−(psd_c+1)/2)`` at f_c = x/λ_c; no Fresnel,
