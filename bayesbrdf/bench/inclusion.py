@@ -199,7 +199,7 @@ def operating_point(rows: Sequence[dict], max_fpr: float = MAX_FPR) -> dict[str,
     return best
 
 
-def _rule_now(rows: Sequence[dict]) -> dict[str, Any]:
+def _rule_in_code(rows: Sequence[dict]) -> dict[str, Any]:
     """TPR and FPR per way of the rule as the code has it today."""
     from bayesbrdf.dettest.derivatives import AUTO_MIN_CELLS, AUTO_MIN_DELTA, AUTO_MIN_PRIOR
 
@@ -232,8 +232,8 @@ def bench_inclusion(
     Returns
     -------
     dict
-        ``n``, ``operating_point`` (:func:`operating_point`), ``rule_now`` (the code's current
-        rule measured on the same materials), ``commit``, ``wall_s``.
+        ``n``, ``operating_point`` (:func:`operating_point`), ``rule_in_code`` (the rule of the
+        code at ``commit``, measured on the same materials), ``commit``, ``wall_s``.
     """
     import csv
 
@@ -247,7 +247,10 @@ def bench_inclusion(
     if path is not None and path.exists():
         with open(path, newline="") as f:
             rows = [
-                {k: (v if k in ("class", "way", "commit") else float(v)) for k, v in r.items()}
+                {
+                    k: (v if k in ("class", "way", "commit") or v == "" else float(v))
+                    for k, v in r.items()
+                }  # fmt: skip
                 for r in csv.DictReader(f)
             ]
     done = {(int(r["index"]), r["class"], r["way"]) for r in rows}
@@ -272,7 +275,7 @@ def bench_inclusion(
         "n": int(n),
         "max_fpr": MAX_FPR,
         "operating_point": operating_point(rows),
-        "rule_now": _rule_now(rows),
+        "rule_in_code": _rule_in_code(rows),
         "commit": commit,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
