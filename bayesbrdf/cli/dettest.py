@@ -13,6 +13,8 @@ from bayesbrdf.cli.output import emit
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.core.table import CHANNELS
 from bayesbrdf.dettest.derivatives import (
+    AUTO_MIN_DELTA,
+    AUTO_MIN_PRIOR,
     DEFAULT_MIN_DISCRIMINABILITY,
     DEFAULT_THRESHOLD,
     DetTest,
@@ -94,7 +96,8 @@ def dettest_text(result: DetTest) -> str:
     )
     lines.append(
         f"  channel agreement {_fmt(j['channel_agreement'])}; "
-        f"{j['n_diffraction_cells']} cells with π > 0.9 and Δ > 0.3 -> auto "
+        f"{j['n_diffraction_cells']} cells with π > {AUTO_MIN_PRIOR} and Δ > {AUTO_MIN_DELTA} "
+        "-> auto "
         f"{'includes' if j['auto_includes_diffraction'] else 'leaves out'} diffraction"
     )
     return "\n".join(lines)

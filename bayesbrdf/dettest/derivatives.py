@@ -72,11 +72,16 @@ DEFAULT_THRESHOLD = 0.01
 DEFAULT_MIN_DISCRIMINABILITY = 0.1
 DEFAULT_TAU = 0.02
 #: DESIGN §4: ``auto`` includes diffraction with at least this many cells ...
-AUTO_MIN_CELLS = 200
+AUTO_MIN_CELLS = 237
 #: ... whose prior exceeds this ...
 AUTO_MIN_PRIOR = 0.9
-#: ... and whose discriminability exceeds this.
-AUTO_MIN_DELTA = 0.3
+#: ... and whose discriminability exceeds this. The three numbers are the operating point of
+#: ``bayesbrdf bench inclusion`` (results/inclusion_roc.json, docs/validation.md): the highest
+#: true-positive rate (0.71) whose false-positive rate is <= 5 % for materials without a lobe
+#: generated with GGX, Beckmann, two GGX lobes or 81-band spectra. The rule before it
+#: (200 cells, Δ > 0.3) flagged 28 % of the Beckmann and 58 % of the two-lobe materials
+#: without any lobe.
+AUTO_MIN_DELTA = 0.5
 #: Names of the arrays :meth:`DetTest.save_map` writes, in order.
 MAP_ARRAYS = ("theta_h", "theta_d", "N", "sigma_N", "delta", "prior", "N_S", "valid")
 
@@ -245,7 +250,7 @@ class DetTest:
 
 
 def n_diffraction_cells(result: DetTest) -> int:
-    """Number of (θh, θd) cells with π > 0.9 and Δ > 0.3 in at least one valid channel.
+    """Number of (θh, θd) cells with π > 0.9 and Δ > 0.5 in at least one valid channel.
 
     A cell is counted once, whichever channels show it (a diffraction lobe exists if it
     shapes any channel). This is DESIGN §4's count for ``auto`` and §7's "too small".
@@ -255,7 +260,7 @@ def n_diffraction_cells(result: DetTest) -> int:
 
 
 def auto_includes_diffraction(result: DetTest) -> bool:
-    """DESIGN §4: ``auto`` includes diffraction iff ``n_diffraction_cells ≥ 200``."""
+    """DESIGN §4: ``auto`` includes diffraction iff ``n_diffraction_cells ≥ 237``."""
     return n_diffraction_cells(result) >= AUTO_MIN_CELLS
 
 

@@ -325,11 +325,13 @@ def test_auto_includes_diffraction_only_with_a_diffraction_lobe(metal):
     with_lobe = dt.compute_dettest(reduce_table(table(noisy(sum(metal.values()), 0.02, 101))))
     no = components("lambert+ggx", METAL_NO_DIFFRACTION)
     without = dt.compute_dettest(reduce_table(table(noisy(sum(no.values()), 0.01, 103))))
-    assert dt.n_diffraction_cells(with_lobe) >= 200 and dt.auto_includes_diffraction(with_lobe)
-    assert dt.n_diffraction_cells(without) < 200
+    assert dt.n_diffraction_cells(with_lobe) >= 237 and dt.auto_includes_diffraction(with_lobe)
+    assert dt.n_diffraction_cells(without) < 237
     assert not dt.auto_includes_diffraction(without)
-    # The count: (θh, θd) cells with π > 0.9 in a valid channel and Δ > 0.3.
-    strong = (with_lobe.valid & (with_lobe.prior > 0.9)).any(-1) & (with_lobe.delta > 0.3)
+    # The count: (θh, θd) cells with π > 0.9 in a valid channel and Δ > 0.5 (DESIGN §4, chosen
+    # by bench.inclusion's ROC).
+    assert (dt.AUTO_MIN_CELLS, dt.AUTO_MIN_PRIOR, dt.AUTO_MIN_DELTA) == (237, 0.9, 0.5)
+    strong = (with_lobe.valid & (with_lobe.prior > 0.9)).any(-1) & (with_lobe.delta > 0.5)
     assert with_lobe.n_diffraction_cells == strong.sum()
 
 
@@ -358,7 +360,7 @@ def test_pure_noise_keeps_the_prior_near_one_half():
     tested = red.valid
     assert abs(r.prior[tested].mean() - 0.5) < 0.05
     assert (r.prior[tested] > 0.9).mean() < 0.02
-    assert dt.n_diffraction_cells(r) < 200
+    assert dt.n_diffraction_cells(r) < dt.AUTO_MIN_CELLS
 
 
 # ---- hard cases --------------------------------------------------------------------------------
