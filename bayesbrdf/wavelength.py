@@ -144,10 +144,13 @@ GRAZING_DEG = 70.0
 REGIONS = ("diffraction", "specular", "grazing", "rest")
 #: ``model-inadequate`` when the best hypothesis's rms standardized residual over the
 #: diffraction-shaped cells exceeds this. Provisional (issue #20 item 4 will calibrate it):
-#: a standardized residual of a correct model has rms ≈ 1, and on the well-specified quick
-#: synthetic fits measured (module docstring of :func:`residual_summary`) the rms stays
-#: within 0.9–1.2; 2 means the lobe's misfit on the cells that carry the question is twice
-#: the noise the fit itself admits.
+#: a standardized residual of a correct model has rms ≈ 1; on 12 well-specified quick fits
+#: (the true hypothesis of metal-diffraction, wavelength-free and wavelength-inconsistent at
+#: noise 0.02 and 0.1, seeds 0 and 3, 60 steps) it was 0.79–1.00 (median 0.98), so 2 — a lobe
+#: misfit on the cells that carry the question twice the noise the fit itself admits — is far
+#: outside what a correct model gives. It does not see a misfit elsewhere: on two-GGX-lobe
+#: truths fitted with one lobe the diffraction cells' rms was 0.66–0.90 while the specular
+#: peak's was 1.55–1.86 (σ0 absorbs the peak's misfit).
 MAX_RMS_Z_DIFFRACTION = 2.0
 _RGB = ("R", "G", "B")
 _CURVE_DRAWS = 400

@@ -4,7 +4,8 @@ The presets' ELPD differences are tens of thousands, so quick fits (60 steps eac
 ``metal-diffraction`` (H_λ true) must come out ``consistent`` and ``wavelength-inconsistent``
 (H_free true, b_R/b_G = 2, b_B/b_G = 0.5) ``inconsistent``. The second is compared by blocked
 K-fold (``--cv kfold --folds 2``: two warm-started refits per hypothesis, the cheapest K-fold
-there is), the first by ``--cv auto``.
+there is), the first by ``--cv auto --folds 2`` (K-fold if any hypothesis's PSIS is unreliable:
+H_0's is, on this preset, at seed 1).
 """
 
 import contextlib
@@ -31,8 +32,9 @@ def _wavelength(argv):
 def consistent(tmp_path_factory):
     png = tmp_path_factory.mktemp("wl") / "fig2a.png"
     code, out = _wavelength(
-        ["synthetic:metal-diffraction", "--quick", "--seed", "1", "--json", "--plot", str(png)]
-    )
+        ["synthetic:metal-diffraction", "--quick", "--seed", "1", "--json", "--plot", str(png),
+         "--cv", "auto", "--folds", "2"]
+    )  # fmt: skip
     assert code == 0
     return json.loads(out), png
 
