@@ -18,6 +18,7 @@ __all__ = [
     "find_map",
     "hessian",
     "tabulated_candidates",
+    "tabulated_from_ggx",
 ]
 
 #: GGX roughnesses whose closest splines seed the MAP of a tabulated NDF.
@@ -106,6 +107,40 @@ def tabulated_candidates(
         block[:, tau_col] = max(0.1, float(np.sqrt(np.mean(d2 * d2))))
         rows.append(block)
     return np.vstack(rows)
+
+
+def tabulated_from_ggx(
+    coefficient_names: Sequence[str],
+    names: Sequence[str],
+    ggx: dict[str, float],
+) -> dict[str, float]:
+    """A start for a tabulated NDF from a GGX fit: the spline closest to its D.
+
+    Every parameter the two models share is copied; ``alpha`` becomes the coefficients of
+    the least-squares spline of log D_GGX(α) and ``ndf_tau`` the rms of their second
+    differences (at least 0.1). This is the "MAP of a nested model mapped into this one's
+    parameters" of :func:`bayesbrdf.fitting.fit_table`'s ``starts``.
+
+    Parameters
+    ----------
+    coefficient_names : sequence of str
+        ``ModelSpec.ndf_coefficient_names`` of the tabulated model.
+    names : sequence of str
+        Every sampled name of the tabulated model (``sigma0`` too).
+    ggx : dict
+        The GGX model's values (natural units), ``alpha`` included.
+
+    Returns
+    -------
+    dict
+        A value for every name in ``names``.
+    """
+    row = np.array([[float(ggx.get(n, 0.0)) for n in names]])
+    full = tabulated_candidates(coefficient_names, names, row, alphas=(float(ggx["alpha"]),))
+    missing = [n for n in names if n not in ggx and n not in coefficient_names and n != "ndf_tau"]
+    if missing:
+        raise ValueError(f"the GGX values lack {missing[0]!r}")
+    return dict(zip(names, full[0].tolist(), strict=True))
 
 
 def _gradient(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray]:
