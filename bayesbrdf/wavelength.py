@@ -33,7 +33,8 @@ Knee. With ``channel_amplitudes="free"`` a free amplitude absorbs the λ^(c+1) o
 power-law tail (DESIGN §2.4) and only the position of the knee, b·f ≈ 1, tells H_λ from H_0.
 :func:`knee_check` asks whether the 94 % HDI of the knee frequency 1/psd_b of H_λ and of H_0
 lies inside the f range, in every channel, of the diffraction-dominated cells (the cells of
-DESIGN §4's count: π > 0.9 and Δ > 0.3); if not, the verdict is ``inconclusive``.
+DESIGN §4's count: π > ``AUTO_MIN_PRIOR`` and Δ > ``AUTO_MIN_DELTA``); if not, the verdict is
+``inconclusive``.
 
 Starts. Quick fits of ~17 parameters from a few hundred prior draws can miss the mode, so the
 hypotheses are fitted in the order H_λ, H_0, H_free, and each later fit gets the MAPs of the
@@ -694,7 +695,7 @@ def nesting_warnings(
 
 
 def diffraction_cells(det: DetTest) -> np.ndarray:
-    """(90, 90, 3) bool: cells where diffraction shapes channel c (π > 0.9, Δ > 0.3, valid).
+    """(90, 90, 3) bool: cells where diffraction shapes channel c (DESIGN §4's π, Δ; valid).
 
     The per-channel version of :func:`bayesbrdf.dettest.derivatives.n_diffraction_cells`' cells.
     """
@@ -1354,6 +1355,7 @@ def wavelength_test(
         "wavelength_ratios": wl_ratios,
         "n_diffraction_cells": int(n_cells),
         "min_diffraction_cells": AUTO_MIN_CELLS,
+        "diffraction_cell_rule": {"min_prior": AUTO_MIN_PRIOR, "min_delta": AUTO_MIN_DELTA},
         "knee": knee,
         "loo_reliable": {h: loo_json[h]["reliable"] for h in HYPOTHESES},
         "cv_reliable": cv_reliable,

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bayesbrdf.core.errors import BadInput
+from bayesbrdf.dettest.derivatives import AUTO_MIN_CELLS, AUTO_MIN_DELTA
 from bayesbrdf.physics.lobes import evaluate_components
 from bayesbrdf.physics.model import DEFAULT_WAVELENGTHS, ModelSpec
 from bayesbrdf.physics.spectral import band_centroids
@@ -169,8 +170,8 @@ def test_nesting_warnings_flag_an_h_free_below_the_models_it_nests():
 
 def test_decide_small_region_and_knee_make_it_inconclusive():
     elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
-    assert decide(*_cmp(elpd), n_cells=200)[0] == "consistent"
-    verdict, reasons = decide(*_cmp(elpd), n_cells=199)
+    assert decide(*_cmp(elpd), n_cells=AUTO_MIN_CELLS)[0] == "consistent"
+    verdict, reasons = decide(*_cmp(elpd), n_cells=AUTO_MIN_CELLS - 1)
     assert verdict == "inconclusive"
     assert reasons[0]["code"] == "too-few-cells" and "too small" in reasons[0]["message"]
     assert reasons[-1] == {
@@ -363,7 +364,7 @@ def _fake_det(x_lo=0.1, x_hi=1.2):
         theta_d=td,
         valid=valid,
         prior=np.full((90, 90, 3), 0.95),
-        delta=np.full((90, 90), 0.5),
+        delta=np.full((90, 90), AUTO_MIN_DELTA + 0.3),
     )
 
 
@@ -372,7 +373,7 @@ def test_diffraction_cells_are_the_count_cells():
 
     det = _fake_det()
     det.prior[:10] = 0.5
-    det.delta[:, :5] = 0.2
+    det.delta[:, :5] = AUTO_MIN_DELTA - 0.1
     cells = diffraction_cells(det)
     assert cells[..., 0].sum() == n_diffraction_cells(det)
     assert not cells[:10].any() and not cells[:, :5].any()

@@ -221,8 +221,10 @@ def format_wavelength(s: dict) -> str:
             f"knee 1/b of H_lambda {k['mean']:.3g} [{k['hdi_low']:.3g}, {k['hdi_high']:.3g}] "
             f"1/µm: {'inside' if knee['in_range'] else 'NOT inside'} the observed f range"
         )
+    rule = s.get("diffraction_cell_rule")
+    where = f" (π > {rule['min_prior']:g}, Δ > {rule['min_delta']:g})" if rule else ""
     lines.append(
-        f"diffraction-dominated cells (π > 0.9, Δ > 0.3): {s['n_diffraction_cells']} "
+        f"diffraction-dominated cells{where}: {s['n_diffraction_cells']} "
         f"(need {s['min_diffraction_cells']})"
     )
     lines += [f"warning: {w}" for w in s["warnings"]]

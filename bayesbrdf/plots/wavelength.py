@@ -17,9 +17,10 @@ def plot_wavelength(figures, *, fig=None):
     """The 2015 paper's figure 2(a): diffraction-dominated cells against f and against x.
 
     One row per source. Left: the φd-mean BRDF ρ̄ of the cells where the derivative test finds
-    diffraction shaping the channel (π > 0.9, Δ > 0.3) against that channel's frequency
-    f_c = x/λ_c, one colour per channel, log-log, with H_λ's diffraction lobe (posterior mean
-    and 94 % pointwise HDI, per channel) and the posterior-mean Lambert floor kd_c/π (dotted).
+    diffraction shaping the channel (DESIGN §4's π and Δ thresholds) against that channel's
+    frequency f_c = x/λ_c, one colour per channel, log-log, with H_λ's diffraction lobe
+    (posterior mean and 94 % pointwise HDI, per channel) and the posterior-mean Lambert floor
+    kd_c/π (dotted).
     Right: the same points against x = 2 sin θh cos θd. If S depends on f = x/λ, the channels
     collapse on the left and are shifted along x (by the λ ratios) on the right; if it does not
     depend on λ, they collapse on the right instead.

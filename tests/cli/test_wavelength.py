@@ -68,7 +68,7 @@ def test_metal_diffraction_is_consistent_by_elpd_and_gated(consistent):
     # H_free nests H_λ: no decisive gain from the extra parameters.
     free = s["delta"]["H_free-H_lambda"]
     assert free["delta"] <= 2 * free["dse"]
-    assert s["n_diffraction_cells"] >= 200
+    assert s["n_diffraction_cells"] >= s["min_diffraction_cells"]
 
 
 def test_json_keys(consistent):

@@ -92,7 +92,7 @@ def residual_map_data():
     det = SimpleNamespace(
         theta_h=th, theta_d=td,
         valid=np.broadcast_to(((x > 0.3) & (x < 0.9))[..., None], (90, 90, 3)).copy(),
-        prior=np.full((90, 90, 3), 0.95), delta=np.full((90, 90), 0.5),
+        prior=np.full((90, 90, 3), 0.95), delta=np.full((90, 90), 0.9),
     )  # fmt: skip
     regions = region_masks(det)
     z = np.random.default_rng(5).normal(size=(90, 90, 3))
