@@ -46,6 +46,8 @@ from bayesbrdf.batch.executors import WORKER_ENV
 from bayesbrdf.core.errors import BadInput
 
 __all__ = [
+    "DEFAULT_BATCH_ARGS",
+    "DEFAULT_SOURCES",
     "DaskProcesses",
     "bench_scaleout",
     "start_dask_processes",
