@@ -196,19 +196,21 @@ def hypothesis_specs(base: ModelSpec) -> dict[str, ModelSpec]:
         )
     out = {}
     for h in HYPOTHESES:
-        spec = ModelSpec.parse(
-            "+".join((*core.effects, EFFECT_OF[h])),
-            fresnel=core.fresnel,
-            masking=core.masking,
-            channel_amplitudes=core.channel_amplitudes,
-            spectral=core.spectral,
-            wavelengths=core.wavelengths,
-            metal=core.metal,
-            free_ks=core.free_ks,
+        out[h] = _reparse(
+            core,
+            (*core.effects, EFFECT_OF[h]),
             free_wavelengths=core.free_wavelengths and h == "H_lambda",
         )
-        out[h] = spec
     return out
+
+
+def _reparse(spec: ModelSpec, effects: Sequence[str], **overrides) -> ModelSpec:
+    """``spec`` with other effects and every other option kept (validated by ``parse``)."""
+    from dataclasses import fields
+
+    options = {f.name: getattr(spec, f.name) for f in fields(spec) if f.name != "effects"}
+    options["extra"] = dict(options.get("extra") or {})
+    return ModelSpec.parse("+".join(effects), **(options | overrides))
 
 
 def with_specular(base: ModelSpec, specular: str | None) -> ModelSpec:
@@ -246,17 +248,7 @@ def with_specular(base: ModelSpec, specular: str | None) -> ModelSpec:
     effects = [e for e in base.effects if e not in valid]
     at = 1 if effects and effects[0] == "lambert" else 0
     effects.insert(at, specular)
-    return ModelSpec.parse(
-        "+".join(effects),
-        fresnel=base.fresnel,
-        masking=base.masking,
-        channel_amplitudes=base.channel_amplitudes,
-        spectral=base.spectral,
-        wavelengths=base.wavelengths,
-        metal=base.metal,
-        free_ks=base.free_ks,
-        free_wavelengths=base.free_wavelengths,
-    )
+    return _reparse(base, effects)
 
 
 def check_wavelength_options(

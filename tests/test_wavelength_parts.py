@@ -601,6 +601,10 @@ def test_with_specular_replaces_the_lobe_of_every_hypothesis(specular):
             "H_lambda": "diffraction", "H_0": "diffraction-achromatic",
             "H_free": "diffraction-free"}[h]  # fmt: skip
     assert with_specular(base, None) is base
+    # every other option survives (the tabulated NDF's knots too)
+    knots = ModelSpec.parse("lambert+ggx", ndf_knots=9, spectral="bands:9")
+    for s in hypothesis_specs(with_specular(knots, specular)).values():
+        assert (s.ndf_knots, s.spectral) == (9, "bands:9")
     assert with_specular(ModelSpec.parse("lambert"), specular).name == f"lambert+{specular}"
     assert specular in SPECULAR_EFFECTS
     with pytest.raises(BadInput, match="valid: " + ", ".join(SPECULAR_EFFECTS)):
