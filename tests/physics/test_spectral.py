@@ -152,26 +152,33 @@ def test_unknown_quadrature_counts_are_refused():
 
 @pytest.fixture(scope="module")
 def lobe_grid():
-    """The 2015 lobe's parameter box (DESIGN §6 priors) and angles up to 89°: x in 0-2."""
+    """The 2015 lobe over its prior box (DESIGN §6) at angles up to 89° (x in 0-2), with its
+    1 nm reference (bench.exact.fine_diffraction)."""
+    from bayesbrdf.bench.exact import fine_diffraction
+    from bayesbrdf.physics.model import ModelSpec
+
     th, td = np.meshgrid(np.radians(np.linspace(0.0, 89.0, 30)), np.radians([0.0, 30, 60, 89]))
-    return [(b, c) for b in np.geomspace(0.1, 20.0, 6) for c in (1.05, 2.0, 3.0, 4.5, 6.0)], th, td
+    spec = ModelSpec.parse("diffraction", fresnel="none")
+    cases = []
+    for b in np.geomspace(0.1, 20.0, 6):
+        for c in (1.05, 2.0, 3.0, 4.5, 6.0):
+            p = {"psd_A": 1.0, "psd_b": float(b), "psd_c": float(c)}
+            cases.append((p, fine_diffraction(spec, p, th, td)))
+    return cases, th, td
 
 
 def _max_log_error(spectral_mode, lobe_grid):
-    """Worst |log S_mode - log S_1nm| of the diffraction lobe (physics.lobes vs bench.exact)."""
-    from bayesbrdf.bench.exact import fine_diffraction
+    """Worst |log S_mode - log S_1nm| of the diffraction lobe (physics.lobes vs the 1 nm sum)."""
     from bayesbrdf.physics.lobes import evaluate_components
     from bayesbrdf.physics.model import ModelSpec
 
-    params, th, td = lobe_grid
+    cases, th, td = lobe_grid
     spec = ModelSpec.parse("diffraction", spectral=spectral_mode, fresnel="none")
     worst = 0.0
-    for b, c in params:
-        p = {"psd_A": 1.0, "psd_b": float(b), "psd_c": float(c)}
+    for p, ref in cases:
         got = evaluate_components(spec, p, th, td, np.pi / 2)["diffraction"]
         above = got[..., 0] > 0.0  # lobes.py zeroes directions below the horizon
         assert above.mean() > 0.5
-        ref = fine_diffraction(spec, p, th, td)
         worst = max(worst, float(np.max(np.abs(np.log(got[above]) - np.log(ref[above])))))
     return worst
 
