@@ -61,6 +61,8 @@ PRIOR_GRID = (0.9, 0.99)
 DELTA_GRID = (0.2, 0.3, 0.5)
 #: The largest false-positive rate allowed in any generation way.
 MAX_FPR = 0.05
+#: DESIGN §4's rule before this benchmark chose one (kept to show what it did).
+PREVIOUS_RULE = {"prior_min": 0.9, "delta_min": 0.3, "min_cells": 200}
 _CLASSES = ("lobe", "none")
 
 
@@ -199,23 +201,24 @@ def operating_point(rows: Sequence[dict], max_fpr: float = MAX_FPR) -> dict[str,
     return best
 
 
-def _rule_in_code(rows: Sequence[dict]) -> dict[str, Any]:
-    """TPR and FPR per way of the rule as the code has it today."""
-    from bayesbrdf.dettest.derivatives import AUTO_MIN_CELLS, AUTO_MIN_DELTA, AUTO_MIN_PRIOR
-
-    key = count_key(AUTO_MIN_PRIOR, AUTO_MIN_DELTA)
+def rule_rates(rows: Sequence[dict], rule: dict[str, Any]) -> dict[str, Any]:
+    """The rule with its true- and false-positive rates per generation way on ``rows``."""
+    key = count_key(rule["prior_min"], rule["delta_min"])
     rate = {
         cls: {
-            w: float(np.mean([r[key] >= AUTO_MIN_CELLS for r in rows
+            w: float(np.mean([r[key] >= rule["min_cells"] for r in rows
                               if r["class"] == cls and r["way"] == w]))
             for w in WAYS
         }
         for cls in _CLASSES
     }  # fmt: skip
-    return {
-        "prior_min": AUTO_MIN_PRIOR, "delta_min": AUTO_MIN_DELTA, "min_cells": AUTO_MIN_CELLS,
-        "tpr_by_way": rate["lobe"], "fpr_by_way": rate["none"],
-    }  # fmt: skip
+    return dict(rule) | {"tpr_by_way": rate["lobe"], "fpr_by_way": rate["none"]}
+
+
+def _code_rule() -> dict[str, Any]:
+    from bayesbrdf.dettest.derivatives import AUTO_MIN_CELLS, AUTO_MIN_DELTA, AUTO_MIN_PRIOR
+
+    return {"prior_min": AUTO_MIN_PRIOR, "delta_min": AUTO_MIN_DELTA, "min_cells": AUTO_MIN_CELLS}
 
 
 def bench_inclusion(
@@ -227,13 +230,15 @@ def bench_inclusion(
     """Run the benchmark: ``n`` materials per class and way (module docstring).
 
     Resumable: with ``out``, materials already in ``inclusion_roc.csv`` are not generated
-    again; the CSV and JSON are rewritten atomically after each material.
+    again; the CSV is rewritten atomically after each material, then ``inclusion_roc.json``
+    and the figure ``inclusion_roc.png`` (:func:`bayesbrdf.plots.plot_inclusion_roc`).
 
     Returns
     -------
     dict
         ``n``, ``operating_point`` (:func:`operating_point`), ``rule_in_code`` (the rule of the
-        code at ``commit``, measured on the same materials), ``commit``, ``wall_s``.
+        code at ``commit``) and ``rule_before`` (:data:`PREVIOUS_RULE`) measured on the same
+        materials (:func:`rule_rates`), ``commit``, ``wall_s``.
     """
     import csv
 
@@ -275,13 +280,21 @@ def bench_inclusion(
         "n": int(n),
         "max_fpr": MAX_FPR,
         "operating_point": operating_point(rows),
-        "rule_in_code": _rule_in_code(rows),
+        "rule_in_code": rule_rates(rows, _code_rule()),
+        "rule_before": rule_rates(rows, PREVIOUS_RULE),
         "commit": commit,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     if folder is not None:
+        from bayesbrdf.plots import plot_inclusion_roc, save_figure
+
         with atomic_path(folder / "inclusion_roc.json") as tmp:
             Path(tmp).write_text(json.dumps(result, indent=2) + "\n")
+        rules = {
+            "chosen by ROC": result["operating_point"],
+            "before": result["rule_before"],
+        }
+        save_figure(plot_inclusion_roc(rows, rules), folder / "inclusion_roc.png", dpi=80)
     return result
 
 

@@ -1,4 +1,4 @@
-"""``bayesbrdf bench likelihood | accuracy | peers | fits [--quick]``: DESIGN §8–§9's benchmarks.
+"""``bayesbrdf bench likelihood | accuracy | peers | inclusion | fits``: DESIGN §8–§9's benchmarks.
 
 - ``likelihood``: ns per point of the compiled model + Gaussian log-likelihood
   (:func:`bayesbrdf.bench.likelihood.bench_likelihood`).
@@ -8,6 +8,9 @@
 - ``peers``: the same model and data fitted by least squares, by lmfit-emcee and by ``fit``
   (:func:`bayesbrdf.bench.peers.bench_peers`); ``--out DIR`` writes ``peers.csv`` and
   ``peers.json``.
+- ``inclusion``: the ROC of DESIGN §4's inclusion rule on synthetic materials with and without a
+  lobe (:func:`bayesbrdf.bench.inclusion.bench_inclusion`); ``--out DIR`` writes
+  ``inclusion_roc.csv``, ``.json`` and ``.png`` (resumable).
 - ``fits``: the published ABC (Löw 2012) and SGD (Bagher 2012) fits and the MAP and posterior
   mean of the runs in ``--runs DIR`` on the MERL reconstructions, by log-RMSE
   (:func:`bayesbrdf.bench.fits.bench_fits`); ``--out DIR`` writes ``fits.csv``, ``.json``, ``.png``.
@@ -26,6 +29,7 @@ __all__ = [
     "accuracy_text",
     "add_arguments",
     "fits_text",
+    "inclusion_text",
     "likelihood_text",
     "peers_text",
     "main",
@@ -33,11 +37,12 @@ __all__ = [
 
 HELP = (
     "benchmarks: likelihood (ns per point), accuracy (what each knob's accuracy costs in "
-    "time), peers (least squares and lmfit-emcee beside fit), fits (published fits beside ours)"
+    "time), peers (least squares and lmfit-emcee beside fit), inclusion (the ROC of the "
+    "derivative test's inclusion rule), fits (published fits beside ours)"
 )
 
 #: Benchmarks by name, in the order ``--help`` lists them.
-BENCHMARKS = ("likelihood", "accuracy", "peers", "fits")
+BENCHMARKS = ("likelihood", "accuracy", "peers", "inclusion", "fits")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,6 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help="accuracy: sweep only this knob (phi_d, spectral, data, mcmc; repeatable)",
     )
+    g = parser.add_argument_group("inclusion (--out DIR: inclusion_roc.csv, .json, .png)")
+    g.add_argument(
+        "--n",
+        type=int,
+        metavar="N",
+        help="materials per class and generation way (default 40; --quick 2)",
+    )
     _add_fits_arguments(parser)
 
 
@@ -108,6 +120,24 @@ def _add_fits_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--sgd-table", metavar="CSV", help="SGD (Bagher 2012) table (default: data home)"
     )
+
+
+def inclusion_text(r: dict) -> str:
+    """The readable form of the inclusion benchmark: the chosen rule beside the code's."""
+    lines = [f"{r['n']} materials per class and generation way; commit {r['commit']}"]
+    for label, rule in (
+        ("chosen by ROC", r["operating_point"]),
+        ("in the code", r["rule_in_code"]),
+        ("before", r["rule_before"]),
+    ):
+        lines.append(
+            f"{label:14s} >= {rule['min_cells']} cells with pi > {rule['prior_min']:g}, "
+            f"Delta > {rule['delta_min']:g}"
+        )
+        for what in ("tpr", "fpr"):
+            rates = rule[f"{what}_by_way"]
+            lines.append(f"  {what} " + ", ".join(f"{w} {v:.2f}" for w, v in rates.items()))
+    return "\n".join(lines)
 
 
 def likelihood_text(r: dict) -> str:
@@ -254,7 +284,7 @@ def main(args: argparse.Namespace) -> int:
     """Run the chosen benchmark and print its figures."""
     from bayesbrdf.evaluation.plan import set_num_threads
 
-    for name in ("repeats", "max_steps", "walkers", "seeds", "phi_step"):
+    for name in ("repeats", "max_steps", "walkers", "seeds", "phi_step", "n"):
         _positive(f"--{name.replace('_', '-')}", getattr(args, name))
     if args.ensembles is not None and args.ensembles < 2:
         raise BadInput(f"--ensembles must be >= 2 (nested R-hat), got {args.ensembles}")
@@ -289,6 +319,13 @@ def main(args: argparse.Namespace) -> int:
         )
         _write_json(args.out, "accuracy_vs_time.json", result)
         emit(args, result, accuracy_text(result))
+        return 0
+    if args.which == "inclusion":
+        from bayesbrdf.bench.inclusion import bench_inclusion
+
+        n = args.n if args.n is not None else (2 if args.quick else 40)
+        result = bench_inclusion(n=n, out=args.out, log=_log)
+        emit(args, result, inclusion_text(result))
         return 0
     if args.which == "fits":
         from bayesbrdf.bench.fits import bench_fits

@@ -79,7 +79,7 @@ AUTO_MIN_PRIOR = 0.9
 #: ``bayesbrdf bench inclusion`` (results/inclusion_roc.json, docs/validation.md): the highest
 #: true-positive rate (0.71) whose false-positive rate is <= 5 % for materials without a lobe
 #: generated with GGX, Beckmann, two GGX lobes or 81-band spectra. The rule before it
-#: (200 cells, Δ > 0.3) flagged 28 % of the Beckmann and 58 % of the two-lobe materials
+#: (200 cells, Δ > 0.3) flagged 27.5 % of the Beckmann and 57.5 % of the two-lobe materials
 #: without any lobe.
 AUTO_MIN_DELTA = 0.5
 #: Names of the arrays :meth:`DetTest.save_map` writes, in order.
