@@ -1,0 +1,90 @@
+"""Fitting the tabulated NDF to synthetic:two-lobe-diffraction (neither GGX nor Beckmann).
+
+fitting.py does not yet seed the MAP of a tabulated NDF by itself, so these tests do what it
+should: a quick GGX fit first, its MAP mapped into the tabulated model
+(:func:`bayesbrdf.inference.start.tabulated_from_ggx`) handed over as a start, beside
+GGX-shaped prior draws (:func:`~bayesbrdf.inference.start.tabulated_candidates`). No truth
+goes in. Both tests take minutes (two fits), hence ``slow``.
+"""
+
+import numpy as np
+import pytest
+
+from bayesbrdf.fitting import FitOptions, fit_table, with_quick
+from bayesbrdf.inference.priors import default_priors
+from bayesbrdf.inference.start import tabulated_candidates, tabulated_from_ggx
+from bayesbrdf.io.sources import open_source
+from bayesbrdf.io.synthetic import preset_truth
+from bayesbrdf.physics.model import ModelSpec
+from bayesbrdf.physics.tabulated import spline_ndf
+
+SOURCE = "synthetic:two-lobe-diffraction"
+SPEC = ModelSpec.parse("lambert+tabulated+diffraction")
+NAMES = (*SPEC.parameter_names, "sigma0")
+PHYSICAL = ("kd_R", "kd_G", "kd_B", "ks", "F0_R", "F0_G", "F0_B", "psd_A", "psd_b", "psd_c")
+
+
+def _starts(table, seed: int = 0) -> list[dict[str, float]]:
+    ggx = ModelSpec.parse("lambert+ggx+diffraction")
+    names = (*ggx.parameter_names, "sigma0")
+    fit = fit_table(table, ggx, with_quick(FitOptions()))
+    x_ggx = default_priors(names).from_unconstrained(fit.map_z[None])[0]
+    seeded = tabulated_from_ggx(
+        SPEC.ndf_coefficient_names, NAMES, dict(zip(names, x_ggx, strict=True))
+    )
+    x = default_priors(NAMES).sample(np.random.default_rng(seed), 8)
+    rows = tabulated_candidates(SPEC.ndf_coefficient_names, NAMES, x)
+    return [seeded, *(dict(zip(NAMES, r, strict=True)) for r in rows)]
+
+
+def _draws(out) -> dict[str, np.ndarray]:
+    post = out.run["posterior"].to_dataset()
+    return {n: np.asarray(post[n].values).ravel() for n in NAMES}
+
+
+def _d_band(draws, theta_h):
+    coef = np.stack([draws[n] for n in SPEC.ndf_coefficient_names], axis=1)
+    log_d = spline_ndf(SPEC.ndf_knots).log_d_theta(theta_h, coef)
+    return np.quantile(log_d, [0.03, 0.97], axis=0)
+
+
+@pytest.mark.slow
+def test_quick_fit_is_finite_recorded_and_near_the_truth():
+    truth = preset_truth("two-lobe-diffraction")["parameters"]
+    table = open_source(SOURCE)
+    out = fit_table(table, SPEC, with_quick(FitOptions()), starts=_starts(table))
+    draws = _draws(out)
+    assert all(np.all(np.isfinite(v)) for v in draws.values())
+    assert out.run.attrs["model"] and "tabulated" in str(out.run.attrs["model"])
+    mean = {n: float(v.mean()) for n, v in draws.items()}
+    # What a quick run guarantees: the physical parameters in the right region, not an HDI.
+    for name in ("ks", "psd_b", "psd_c"):
+        assert mean[name] == pytest.approx(truth[name], rel=0.5), name
+    assert mean["psd_A"] == pytest.approx(truth["psd_A"], rel=0.8)
+    for c in "RGB":
+        assert abs(mean[f"F0_{c}"] - truth[f"F0_{c}"]) < 0.2
+    th = np.radians(np.linspace(0.0, 60.0, 61))
+    log_true = spline_ndf(SPEC.ndf_knots).log_d_theta(
+        th, np.array([truth[n] for n in SPEC.ndf_coefficient_names])
+    )
+    coef = np.array([mean[n] for n in SPEC.ndf_coefficient_names])
+    log_mean = spline_ndf(SPEC.ndf_knots).log_d_theta(th, coef)
+    assert np.sqrt(np.mean((log_mean - log_true) ** 2)) < 0.5
+
+
+@pytest.mark.slow
+def test_default_fit_recovers_the_parameters_and_d():
+    truth = preset_truth("two-lobe-diffraction")["parameters"]
+    table = open_source(SOURCE)
+    out = fit_table(table, SPEC, FitOptions(), starts=_starts(table))
+    draws = _draws(out)
+    for name in PHYSICAL:
+        lo, hi = np.quantile(draws[name], [0.03, 0.97])
+        assert lo <= truth[name] <= hi, (name, lo, hi, truth[name])
+    th = np.radians(np.linspace(0.0, 70.0, 71))
+    log_true = spline_ndf(SPEC.ndf_knots).log_d_theta(
+        th, np.array([truth[n] for n in SPEC.ndf_coefficient_names])
+    )
+    lo, hi = _d_band(draws, th)
+    inside = (log_true >= lo) & (log_true <= hi)
+    assert inside.mean() >= 0.9, inside
