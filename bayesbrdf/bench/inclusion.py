@@ -30,7 +30,7 @@ decides, so the rule holds when the model is misspecified too).
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -52,6 +52,8 @@ __all__ = [
     "draw_material",
     "operating_point",
     "roc",
+    "roc_curves",
+    "rule_rates",
 ]
 
 #: How the materials are generated (module docstring).
@@ -201,6 +203,30 @@ def operating_point(rows: Sequence[dict], max_fpr: float = MAX_FPR) -> dict[str,
     return best
 
 
+def roc_curves(rows: Sequence[dict], rule: Mapping[str, Any]) -> dict[str, Any]:
+    """The ROC curves of a rule's count, pooled and per way, for :func:`plot_inclusion_roc`.
+
+    Returns
+    -------
+    dict
+        ``{"rule": rule, "ways": {"pooled" or way: (fpr, tpr, i)}}`` with ``i`` the index of
+        the rule's own threshold ``min_cells`` on the curve.
+    """
+    key = count_key(rule["prior_min"], rule["delta_min"])
+    ways = {}
+    for way in ("pooled", *WAYS):
+
+        def scores(cls: str, way=way) -> np.ndarray:
+            return np.array(
+                [float(r[key]) for r in rows if r["class"] == cls and way in ("pooled", r["way"])]
+            )
+
+        t, tpr, fpr = roc(scores("lobe"), scores("none"))
+        i = min(int(np.searchsorted(t, rule["min_cells"])), t.size - 1)
+        ways[way] = (fpr, tpr, i)
+    return {"rule": dict(rule), "ways": ways}
+
+
 def rule_rates(rows: Sequence[dict], rule: dict[str, Any]) -> dict[str, Any]:
     """The rule with its true- and false-positive rates per generation way on ``rows``."""
     key = count_key(rule["prior_min"], rule["delta_min"])
@@ -231,7 +257,8 @@ def bench_inclusion(
 
     Resumable: with ``out``, materials already in ``inclusion_roc.csv`` are not generated
     again; the CSV is rewritten atomically after each material, then ``inclusion_roc.json``
-    and the figure ``inclusion_roc.png`` (:func:`bayesbrdf.plots.plot_inclusion_roc`).
+    and the figure ``inclusion_roc.png`` (:func:`bayesbrdf.plots.plot_inclusion_roc` of
+    :func:`roc_curves`).
 
     Returns
     -------
@@ -290,11 +317,12 @@ def bench_inclusion(
 
         with atomic_path(folder / "inclusion_roc.json") as tmp:
             Path(tmp).write_text(json.dumps(result, indent=2) + "\n")
-        rules = {
-            "chosen by ROC": result["operating_point"],
-            "before": result["rule_before"],
+        curves = {
+            "chosen by ROC": roc_curves(rows, result["operating_point"]),
+            "before": roc_curves(rows, result["rule_before"]),
         }
-        save_figure(plot_inclusion_roc(rows, rules), folder / "inclusion_roc.png", dpi=80)
+        fig = plot_inclusion_roc(curves, max_fpr=MAX_FPR)
+        save_figure(fig, folder / "inclusion_roc.png", dpi=80)
     return result
 
 

@@ -226,48 +226,36 @@ def plot_likelihood_bench(result, *, ax=None):
     return fig
 
 
-def plot_inclusion_roc(rows, rules: Mapping[str, Mapping], *, fig=None):
+def plot_inclusion_roc(curves: Mapping[str, Mapping], *, max_fpr: float = 0.05, fig=None):
     """ROC of the §4 inclusion rule, one panel per rule, one curve per generation way.
 
-    Each curve is the count rule ``n cells ≥ t`` of that panel's (π_min, Δ_min) over every
-    threshold t, with the lobe and no-lobe materials of one generation way (the pooled curve
-    in black); the rule's own threshold is marked on each curve, and the 5 % false-positive
-    line is dashed.
+    Each curve is a count rule ``n cells ≥ t`` over every threshold t, for the lobe and no-lobe
+    materials of one generation way (the pooled curve in black), with the panel's own
+    threshold marked; the ``max_fpr`` line is dashed.
 
     Parameters
     ----------
-    rows : sequence of mapping
-        Rows of :func:`bayesbrdf.bench.inclusion.bench_inclusion`'s CSV.
-    rules : mapping of str to mapping
-        Panel title -> a rule with ``prior_min``, ``delta_min``, ``min_cells`` (e.g. the
-        benchmark's ``operating_point`` and ``rule_now``).
+    curves : mapping
+        Panel title -> ``{"rule": {prior_min, delta_min, min_cells}, "ways": {way: (fpr, tpr,
+        i)}}`` with ``i`` the index of the rule's threshold, as
+        :func:`bayesbrdf.bench.inclusion.roc_curves` gives them (``"pooled"`` drawn black).
+    max_fpr : float
+        Where to draw the false-positive limit.
     fig : matplotlib.figure.Figure or matplotlib.figure.SubFigure, optional
 
     Returns
     -------
     matplotlib.figure.Figure or matplotlib.figure.SubFigure
     """
-    from bayesbrdf.bench.inclusion import MAX_FPR, WAYS, count_key, roc
-
-    fig = new_figure(fig, 4.2 * len(rules), 4.0)
-    axes = np.atleast_1d(fig.subplots(1, len(rules), sharey=True))
-    for ax, (title, rule) in zip(axes, rules.items(), strict=True):
-        key = count_key(rule["prior_min"], rule["delta_min"])
-        for way in (None, *WAYS):
-
-            def scores(cls: str, way=way, key=key) -> np.ndarray:
-                return np.array(
-                    [float(r[key]) for r in rows
-                     if r["class"] == cls and way in (None, r["way"])]
-                )  # fmt: skip
-
-            t, tpr, fpr = roc(scores("lobe"), scores("none"))
-            style = {"color": "k", "lw": 2.0} if way is None else {"lw": 1.2}
-            (line,) = ax.step(fpr, tpr, where="post", label=way or "pooled", **style)
-            i = int(np.searchsorted(t, rule["min_cells"]))
-            i = min(i, t.size - 1)
+    fig = new_figure(fig, 4.2 * len(curves), 4.0)
+    axes = np.atleast_1d(fig.subplots(1, len(curves), sharey=True))
+    for ax, (title, panel) in zip(axes, curves.items(), strict=True):
+        for way, (fpr, tpr, i) in panel["ways"].items():
+            style = {"color": "k", "lw": 2.0} if way == "pooled" else {"lw": 1.2}
+            (line,) = ax.step(fpr, tpr, where="post", label=way, **style)
             ax.plot(fpr[i], tpr[i], "o", color=line.get_color(), ms=5)
-        ax.axvline(MAX_FPR, color="0.5", ls="--", lw=0.8)
+        ax.axvline(max_fpr, color="0.5", ls="--", lw=0.8)
+        rule = panel["rule"]
         ax.set_title(
             f"{title}: π > {rule['prior_min']:g}, Δ > {rule['delta_min']:g}, "
             f"≥ {rule['min_cells']} cells",

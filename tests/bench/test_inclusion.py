@@ -67,12 +67,21 @@ def test_lobe_and_no_lobe_materials_differ_only_by_the_lobe():
 
 
 def test_the_inclusion_roc_figure_shows_each_rule_and_way():
+    from bayesbrdf.bench.inclusion import roc_curves
     from bayesbrdf.plots import plot_inclusion_roc
 
     rows = _rows(np.random.default_rng(2))
-    rules = {"chosen": operating_point(rows), "today": {"prior_min": 0.9, "delta_min": 0.3,
-                                                        "min_cells": 200}}  # fmt: skip
-    fig = plot_inclusion_roc(rows, rules)
+    today = {"prior_min": 0.9, "delta_min": 0.3, "min_cells": 200}
+    curves = {"chosen": roc_curves(rows, operating_point(rows)), "today": roc_curves(rows, today)}
+    fpr, tpr, i = curves["today"]["ways"]["pooled"]
+    t, tpr_all, fpr_all = roc(
+        np.array([r[count_key(0.9, 0.3)] for r in rows if r["class"] == "lobe"]),
+        np.array([r[count_key(0.9, 0.3)] for r in rows if r["class"] == "none"]),
+    )
+    np.testing.assert_array_equal(tpr, tpr_all)
+    np.testing.assert_array_equal(fpr, fpr_all)
+    assert t[i] >= 200 and (i == 0 or t[i - 1] < 200)
+    fig = plot_inclusion_roc(curves)
     axes = fig.axes
     assert len(axes) == 2
     assert "≥ 200 cells" in axes[1].get_title()
