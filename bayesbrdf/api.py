@@ -405,13 +405,16 @@ def wavelength_test(
     options: FitOptions | None = None,
     quick: bool = False,
     progress: Callable[[str], None] | None = None,
+    cv: str = "auto",
+    k: int = 10,
     **kwargs: Any,
 ) -> WavelengthResult:
     """Is the wavelength dependence of S(f) consistent across R, G and B? (DESIGN §7).
 
     Fits three hypotheses that share ``model``'s specular lobe — H_λ (one PSD, scaled by
     wavelength), H_0 (no diffraction) and H_free (a PSD per channel) — compares them by
-    PSIS-LOO and gives a verdict, ``inconclusive`` when the diagnostics do not allow one.
+    cross-validation (PSIS-LOO, or blocked K-fold where PSIS is unreliable) and gives a
+    verdict, ``inconclusive`` when the diagnostics do not allow one.
 
     Parameters
     ----------
@@ -425,13 +428,19 @@ def wavelength_test(
         Start from the quick settings (:data:`bayesbrdf.fitting.QUICK`).
     progress : callable, optional
         Told each fit's stages, prefixed with its hypothesis; None (default) is silent.
+    cv : {"auto", "psis", "kfold"}
+        How the hypotheses are cross-validated (:func:`bayesbrdf.wavelength.wavelength_test`):
+        ``auto`` takes PSIS-LOO where every Pareto k is reliable, blocked K-fold otherwise.
+    k : int
+        Folds of K-fold (default 10).
     **kwargs
         :class:`FitOptions` fields or :class:`ModelSpec` options, as for :func:`fit`.
 
     Returns
     -------
     WavelengthResult
-        The verdict, the LOO comparison, the three fits' summaries and figure 2(a)'s data.
+        The verdict and its reasons, the cross-validation comparison, the three fits'
+        summaries, the residuals by region and figure 2(a)'s data.
 
     See Also
     --------
@@ -449,13 +458,14 @@ def wavelength_test(
     >>> res.summary["verdict"]  # doctest: +SKIP
     """
     from bayesbrdf.fitting import check_options
-    from bayesbrdf.wavelength import hypothesis_specs
+    from bayesbrdf.wavelength import check_wavelength_options, hypothesis_specs
     from bayesbrdf.wavelength import wavelength_test as _test
 
     base, opts = _settings(model, options, quick, kwargs)
-    for spec in hypothesis_specs(base).values():  # before the source is read
+    check_wavelength_options(opts, cv=cv, k=k)  # before the source is read
+    for spec in hypothesis_specs(base).values():
         check_options(opts, spec)
-    return _test(_table(source), base, opts, progress=progress)
+    return _test(_table(source), base, opts, progress=progress, cv=cv, k=k)
 
 
 def evaluate(

@@ -432,8 +432,7 @@ def bench_fits(
             "png": folder / "fits.png",
         }
         write_fits_csv(files["csv"], result)
-        from bayesbrdf.plots._style import save_figure
-        from bayesbrdf.plots.fits import plot_fits
+        from bayesbrdf.plots import plot_fits, save_figure
 
         save_figure(plot_fits(rows), files["png"], dpi=80)
         result["files"] = {k: str(v) for k, v in files.items()}

@@ -126,8 +126,7 @@ def main(args: argparse.Namespace) -> int:
         )
     summary = result.summary
     if args.plot:
-        from bayesbrdf.plots import plot_wavelength, save_figure
-        from bayesbrdf.plots.wavelength import plot_residual_map
+        from bayesbrdf.plots import plot_residual_map, plot_wavelength, save_figure
 
         save_figure(plot_wavelength(result.figure), args.plot, dpi=100)
         summary["plot"] = str(args.plot)

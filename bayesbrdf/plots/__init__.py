@@ -3,6 +3,7 @@
 Domain figures (hand-written matplotlib, a :class:`matplotlib.figure.Figure`; ``fig=`` or
 ``ax=`` draws into one you give): :func:`plot_dettest`, :func:`plot_dettest_prior`,
 :func:`plot_prior_curves`, :func:`plot_ppc`, :func:`plot_spheres`, :func:`plot_wavelength`,
+:func:`plot_residual_map`, :func:`plot_fits`,
 :func:`plot_accuracy_fronts`, :func:`plot_likelihood_bench`, :func:`plot_inclusion_roc`.
 
 Generic posterior plots (arviz-plots, a ``PlotCollection``; ``plot_collection=`` draws into
@@ -17,6 +18,7 @@ Importing this package loads neither matplotlib nor arviz: each function imports
 from bayesbrdf.plots._style import parameter_label, save_figure
 from bayesbrdf.plots.bench import plot_accuracy_fronts, plot_inclusion_roc, plot_likelihood_bench
 from bayesbrdf.plots.dettest import plot_dettest, plot_dettest_prior, plot_prior_curves
+from bayesbrdf.plots.fits import plot_fits
 from bayesbrdf.plots.posterior import (
     by_ensemble,
     plot_ess,
@@ -29,7 +31,7 @@ from bayesbrdf.plots.posterior import (
 )
 from bayesbrdf.plots.ppc import plot_ppc
 from bayesbrdf.plots.spheres import plot_spheres
-from bayesbrdf.plots.wavelength import plot_wavelength
+from bayesbrdf.plots.wavelength import plot_residual_map, plot_wavelength
 
 __all__ = [
     "by_ensemble",
@@ -38,6 +40,7 @@ __all__ = [
     "plot_dettest",
     "plot_dettest_prior",
     "plot_ess",
+    "plot_fits",
     "plot_forest",
     "plot_inclusion_roc",
     "plot_likelihood_bench",
@@ -46,6 +49,7 @@ __all__ = [
     "plot_ppc",
     "plot_prior_curves",
     "plot_rank",
+    "plot_residual_map",
     "plot_rhat",
     "plot_spheres",
     "plot_trace",

@@ -246,6 +246,20 @@ def plot_inclusion_roc(curves: Mapping[str, Mapping], *, max_fpr: float = 0.05, 
     Returns
     -------
     matplotlib.figure.Figure or matplotlib.figure.SubFigure
+
+    See Also
+    --------
+    bayesbrdf.bench.inclusion.bench_inclusion : the benchmark (``bayesbrdf bench inclusion``).
+
+    Examples
+    --------
+    >>> from bayesbrdf.bench.inclusion import WAYS, roc_curves
+    >>> rows = [{"class": c, "way": w, "n_pi0.9_delta0.5": n}
+    ...         for c, n in (("lobe", 300), ("none", 10)) for w in WAYS]
+    >>> rule = {"prior_min": 0.9, "delta_min": 0.5, "min_cells": 237}
+    >>> fig = plot_inclusion_roc({"chosen": roc_curves(rows, rule)})
+    >>> len(fig.axes)
+    1
     """
     fig = new_figure(fig, 4.2 * len(curves), 4.0)
     axes = np.atleast_1d(fig.subplots(1, len(curves), sharey=True))

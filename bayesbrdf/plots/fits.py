@@ -43,6 +43,18 @@ def plot_fits(rows: Sequence[Mapping[str, Any]], *, bins: int = 20, fig=None):
     ------
     ValueError
         Without rows, or with a log-RMSE that is not a finite number >= 0.
+
+    See Also
+    --------
+    bayesbrdf.bench.fits.bench_fits : writes the rows (``bayesbrdf bench fits``).
+
+    Examples
+    --------
+    >>> rows = [{"label": label, "estimate": "published", "log_rmse": v, "converged": "",
+    ...          "material": m} for label, v, m in (("ABC", 0.2, "a"), ("ABC", 0.4, "b"))]
+    >>> fig = plot_fits(rows)
+    >>> len(fig.axes)
+    1
     """
     if not rows:
         raise ValueError("plot_fits: no rows")
