@@ -1,4 +1,4 @@
-"""``bayesbrdf bench likelihood | accuracy | peers | inclusion | fits``: DESIGN §8–§9's benchmarks.
+"""``bayesbrdf bench likelihood | accuracy | peers | inclusion | fits | scaleout``: benchmarks.
 
 - ``likelihood``: ns per point of the compiled model + Gaussian log-likelihood
   (:func:`bayesbrdf.bench.likelihood.bench_likelihood`).
@@ -14,6 +14,12 @@
 - ``fits``: the published ABC (Löw 2012) and SGD (Bagher 2012) fits and the MAP and posterior
   mean of the runs in ``--runs DIR`` on the MERL reconstructions, by log-RMSE
   (:func:`bayesbrdf.bench.fits.bench_fits`); ``--out DIR`` writes ``fits.csv``, ``.json``, ``.png``.
+- ``scaleout``: the same ``batch`` on a real dask cluster of 1, then 2 one-thread workers
+  (``dask scheduler``/``dask worker`` processes): tasks per hour and their ratio
+  (:func:`bayesbrdf.bench.scaleout.bench_scaleout`); ``--out DIR`` keeps each run's folder and
+  writes ``scaleout.json``.
+
+DESIGN §8–§9 describe what they measure.
 """
 
 import argparse
@@ -38,11 +44,12 @@ __all__ = [
 HELP = (
     "benchmarks: likelihood (ns per point), accuracy (what each knob's accuracy costs in "
     "time), peers (least squares and lmfit-emcee beside fit), inclusion (the ROC of the "
-    "derivative test's inclusion rule), fits (published fits beside ours)"
+    "derivative test's inclusion rule), fits (published fits beside ours), scaleout (batch "
+    "throughput on 1 and 2 dask workers)"
 )
 
 #: Benchmarks by name, in the order ``--help`` lists them.
-BENCHMARKS = ("likelihood", "accuracy", "peers", "inclusion", "fits")
+BENCHMARKS = ("likelihood", "accuracy", "peers", "inclusion", "fits", "scaleout")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,6 +104,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="materials per class and generation way (default 40; --quick 2)",
     )
     _add_fits_arguments(parser)
+    g = parser.add_argument_group("scaleout (--out DIR: one folder per cluster, scaleout.json)")
+    g.add_argument(
+        "--sources",
+        metavar="S1,S2",
+        help="comma-separated batch sources (default: four synthetic presets)",
+    )
+    g.add_argument(
+        "--workers", default="1,2", metavar="N1,N2", help="cluster sizes (default %(default)s)"
+    )
+    g.add_argument(
+        "--batch-args",
+        metavar="ARGS",
+        help="the batch's other options, quoted (default: two models, --quick --ensembles 4 "
+        "--max-steps 1000)",
+    )
 
 
 def _add_fits_arguments(parser: argparse.ArgumentParser) -> None:
@@ -251,6 +273,28 @@ def fits_text(r: dict) -> str:
     return "\n".join(lines)
 
 
+def _scaleout(args: argparse.Namespace) -> int:
+    from bayesbrdf.bench.scaleout import (
+        DEFAULT_BATCH_ARGS,
+        DEFAULT_SOURCES,
+        bench_scaleout,
+        scaleout_text,
+    )
+
+    try:
+        workers = [int(w) for w in args.workers.split(",")]
+    except ValueError:
+        raise BadInput(f"--workers {args.workers!r}: give cluster sizes such as 1,2") from None
+    sources = [s for s in args.sources.split(",") if s] if args.sources else DEFAULT_SOURCES
+    batch_args = shlex.split(args.batch_args) if args.batch_args else DEFAULT_BATCH_ARGS
+    result = bench_scaleout(
+        sources, args.out or "scaleout", workers=workers, batch_args=batch_args, log=_log
+    )
+    _write_json(args.out, "scaleout.json", result)
+    emit(args, result, scaleout_text(result))
+    return 0
+
+
 def _positive(name: str, value: int | None) -> None:
     if value is not None and value < 1:
         raise BadInput(f"{name} must be >= 1, got {value}")
@@ -327,6 +371,8 @@ def main(args: argparse.Namespace) -> int:
         result = bench_inclusion(n=n, out=args.out, log=_log)
         emit(args, result, inclusion_text(result))
         return 0
+    if args.which == "scaleout":
+        return _scaleout(args)
     if args.which == "fits":
         from bayesbrdf.bench.fits import bench_fits
 

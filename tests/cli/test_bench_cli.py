@@ -1,4 +1,4 @@
-"""``bayesbrdf bench inclusion``: the ROC of the inclusion rule from the command line."""
+"""``bayesbrdf bench inclusion`` and ``bench scaleout`` from the command line."""
 
 import json
 
@@ -25,3 +25,13 @@ def test_quick_inclusion_writes_the_table_the_json_and_the_figure(tmp_path, caps
     assert saved["operating_point"] == out["operating_point"]
     assert saved["rule_before"]["min_cells"] == 200
     assert (tmp_path / "inclusion_roc.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("workers", "message"), [("a", "give cluster sizes such as 1,2"), ("0", "positive integers")]
+)
+def test_bad_scaleout_workers_are_one_line_before_any_cluster(tmp_path, capsys, workers, message):
+    out = tmp_path / "so"
+    code = main(["bench", "scaleout", "--workers", workers, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0] and not out.exists()
