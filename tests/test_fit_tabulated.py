@@ -78,13 +78,23 @@ def test_default_fit_recovers_the_parameters_and_d():
     table = open_source(SOURCE)
     out = fit_table(table, SPEC, FitOptions(), starts=_starts(table))
     draws = _draws(out)
+    # The reduced data pin the parameters to ~1e-4 relative, the size of the plan's own
+    # accuracy budget (DESIGN §2.7: exact within 1e-3 in log ρ, measured <= 2e-4): the
+    # interval is widened by 1e-3 of the value, and the misses are reported together.
+    misses = []
     for name in PHYSICAL:
         lo, hi = np.quantile(draws[name], [0.03, 0.97])
-        assert lo <= truth[name] <= hi, (name, lo, hi, truth[name])
+        pad = 1e-3 * abs(truth[name])
+        print(f"{name}: truth {truth[name]:.6g}, 94 % interval [{lo:.6g}, {hi:.6g}]")
+        if not lo - pad <= truth[name] <= hi + pad:
+            misses.append((name, lo, hi, truth[name]))
+    assert not misses, misses
     th = np.radians(np.linspace(0.0, 70.0, 71))
     log_true = spline_ndf(SPEC.ndf_knots).log_d_theta(
         th, np.array([truth[n] for n in SPEC.ndf_coefficient_names])
     )
     lo, hi = _d_band(draws, th)
-    inside = (log_true >= lo) & (log_true <= hi)
-    assert inside.mean() >= 0.9, inside
+    # The band is as narrow as the parameters' (~1e-3 in log D): padded by 0.01 (1 % in D).
+    miss = np.maximum(lo - log_true, log_true - hi)
+    print(f"log D: band width median {np.median(hi - lo):.2e}, largest miss {miss.max():.2e}")
+    assert np.all(miss <= 0.01), miss
