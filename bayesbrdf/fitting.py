@@ -456,9 +456,10 @@ def _check_channels(reduced: Reduced, name: str) -> None:
 
 def _priors(names: tuple[str, ...], spec: ModelSpec, path: str | None) -> PriorSet:
     rr = spec.diffraction == "rayleigh-rice"
+    scale = spec.ndf_prior_scale
     if path:
-        return load_priors(path, names, rayleigh_rice=rr)
-    return default_priors(names, rayleigh_rice=rr)
+        return load_priors(path, names, rayleigh_rice=rr, ndf_prior_scale=scale)
+    return default_priors(names, rayleigh_rice=rr, ndf_prior_scale=scale)
 
 
 def fit_table(
@@ -603,7 +604,12 @@ def fit_table(
             best = find_map(post_map, warm.map_z[None], bounds=bounds, n_starts=1)
         walker_starts = _warm_walkers(post_map, warm_walkers, best.z)
     else:
-        candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
+        draws = priors.sample(rng, options.n_candidates)
+        if spec.specular == "tabulated":  # random-walk splines alone make the search wander
+            seed = _tabulated_start(spec, names, scene, data, reduced, options, progress)
+            starts = [*starts, seed]
+            draws = np.vstack([_tabulated_candidates(spec, names, draws), draws])
+        candidates = priors.to_unconstrained(draws)
         if starts:
             candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
         free = spec.diffraction == "diffraction-free"
@@ -699,6 +705,40 @@ def fit_table(
         ),  # fmt: skip
         _obs=np.column_stack([ih[point], id_[point], point, channel]),
     )
+
+
+def _tabulated_candidates(spec: ModelSpec, names, draws: np.ndarray) -> np.ndarray:
+    """Prior draws with GGX-shaped splines in place of their random-walk coefficients."""
+    from bayesbrdf.physics.tabulated import tabulated_candidates
+
+    few = draws[: max(1, len(draws) // 10)]
+    return tabulated_candidates(spec.ndf_coefficient_names, names, few)
+
+
+def _tabulated_start(spec, names, scene, data, reduced, options, progress) -> dict[str, float]:
+    """The MAP of the same model with a GGX lobe, mapped to the tabulated NDF's ``names``.
+
+    A tabulated NDF's MAP search started from prior draws alone lands in poor optima (a
+    measured case: psd_A 0.003 for a truth of 5); started from a GGX fit's MAP it recovers the
+    truth. The GGX search uses the default priors and no dominance term.
+    """
+    from bayesbrdf.inference.start import find_map
+    from bayesbrdf.physics.tabulated import tabulated_from_ggx
+
+    ggx = replace(spec, effects=tuple("ggx" if e == "tabulated" else e for e in spec.effects))
+    plan = compile_plan(ggx, scene, eps=reduced.eps)
+    ggx_names = (*plan.parameter_names, "sigma0")
+    priors = _priors(ggx_names, ggx, None)
+    post = LogPosterior(plan, priors, data, likelihood=options.likelihood, nu=options.nu)
+    rng = np.random.default_rng(np.random.SeedSequence([options.seed, 2]))
+    candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
+    with stage(progress, "MAP", f"of {ggx.name}, to start the tabulated NDF's search"):
+        best = find_map(
+            post, candidates, bounds=priors.sampler_bounds(), n_starts=options.n_map_starts
+        )
+    x = priors.from_unconstrained(best.z[None])[0]
+    mapped = dict(zip(ggx_names, map(float, x), strict=True))
+    return tabulated_from_ggx(spec.ndf_coefficient_names, names, mapped)
 
 
 def _cell_mask(cells, name: str) -> np.ndarray:

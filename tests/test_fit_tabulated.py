@@ -1,18 +1,15 @@
 """Fitting the tabulated NDF to synthetic:two-lobe-diffraction (neither GGX nor Beckmann).
 
-fitting.py does not yet seed the MAP of a tabulated NDF by itself, so these tests do what it
-should: a quick GGX fit first, its MAP mapped into the tabulated model
-(:func:`bayesbrdf.inference.start.tabulated_from_ggx`) handed over as a start, beside
-GGX-shaped prior draws (:func:`~bayesbrdf.inference.start.tabulated_candidates`). No truth
-goes in. Both tests take minutes (two fits), hence ``slow``.
+``fit_table`` seeds a tabulated NDF's MAP search itself: the MAP of the same model with a GGX
+lobe, mapped into the tabulated model (:func:`bayesbrdf.physics.tabulated.tabulated_from_ggx`),
+beside GGX-shaped prior draws (:func:`~bayesbrdf.physics.tabulated.tabulated_candidates`). No
+truth goes in. Both tests take minutes (two MAP searches and a fit), hence ``slow``.
 """
 
 import numpy as np
 import pytest
 
 from bayesbrdf.fitting import FitOptions, fit_table, with_quick
-from bayesbrdf.inference.priors import default_priors
-from bayesbrdf.inference.start import tabulated_candidates, tabulated_from_ggx
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.io.synthetic import preset_truth
 from bayesbrdf.physics.model import ModelSpec
@@ -22,19 +19,6 @@ SOURCE = "synthetic:two-lobe-diffraction"
 SPEC = ModelSpec.parse("lambert+tabulated+diffraction")
 NAMES = (*SPEC.parameter_names, "sigma0")
 PHYSICAL = ("kd_R", "kd_G", "kd_B", "ks", "F0_R", "F0_G", "F0_B", "psd_A", "psd_b", "psd_c")
-
-
-def _starts(table, seed: int = 0) -> list[dict[str, float]]:
-    ggx = ModelSpec.parse("lambert+ggx+diffraction")
-    names = (*ggx.parameter_names, "sigma0")
-    fit = fit_table(table, ggx, with_quick(FitOptions()))
-    x_ggx = default_priors(names).from_unconstrained(fit.map_z[None])[0]
-    seeded = tabulated_from_ggx(
-        SPEC.ndf_coefficient_names, NAMES, dict(zip(names, x_ggx, strict=True))
-    )
-    x = default_priors(NAMES).sample(np.random.default_rng(seed), 8)
-    rows = tabulated_candidates(SPEC.ndf_coefficient_names, NAMES, x)
-    return [seeded, *(dict(zip(NAMES, r, strict=True)) for r in rows)]
 
 
 def _draws(out) -> dict[str, np.ndarray]:
@@ -52,7 +36,7 @@ def _d_band(draws, theta_h):
 def test_quick_fit_is_finite_recorded_and_near_the_truth():
     truth = preset_truth("two-lobe-diffraction")["parameters"]
     table = open_source(SOURCE)
-    out = fit_table(table, SPEC, with_quick(FitOptions()), starts=_starts(table))
+    out = fit_table(table, SPEC, with_quick(FitOptions()))
     draws = _draws(out)
     assert all(np.all(np.isfinite(v)) for v in draws.values())
     assert out.run.attrs["model"] and "tabulated" in str(out.run.attrs["model"])
@@ -76,7 +60,7 @@ def test_quick_fit_is_finite_recorded_and_near_the_truth():
 def test_default_fit_recovers_the_parameters_and_d():
     truth = preset_truth("two-lobe-diffraction")["parameters"]
     table = open_source(SOURCE)
-    out = fit_table(table, SPEC, FitOptions(), starts=_starts(table))
+    out = fit_table(table, SPEC, FitOptions())
     draws = _draws(out)
     # The reduced data pin the parameters to ~1e-4 relative, the size of the plan's own
     # accuracy budget (DESIGN §2.7: exact within 1e-3 in log ρ, measured <= 2e-4): the

@@ -303,7 +303,7 @@ def bench_inclusion(
                 if path is not None:
                     _write(path, rows)
     rows = [r for r in rows if int(r["index"]) < n]
-    result = {
+    result: dict[str, Any] = {
         "n": int(n),
         "max_fpr": MAX_FPR,
         "operating_point": operating_point(rows),

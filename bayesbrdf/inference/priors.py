@@ -76,7 +76,10 @@ from pathlib import Path
 import numpy as np
 
 from bayesbrdf.core.errors import BadInput
-from bayesbrdf.physics.model import NDF_PRIOR_SCALE
+
+#: Default scale of ``ndf_tau``'s half-normal prior; ``ModelSpec.ndf_prior_scale`` defaults to it
+#: (``bayesbrdf.physics.model`` imports it from here: this layer sits below the physics).
+NDF_PRIOR_SCALE = 3.0
 
 __all__ = [
     "DEFAULT_NU",

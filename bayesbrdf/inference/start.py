@@ -7,22 +7,15 @@ perturbations of a gradient or Hessian in one call.
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 
 __all__ = [
-    "NDF_START_ALPHAS",
     "MapResult",
     "ensemble_starts",
     "find_map",
     "hessian",
-    "tabulated_candidates",
-    "tabulated_from_ggx",
 ]
-
-#: GGX roughnesses whose closest splines seed the MAP of a tabulated NDF.
-NDF_START_ALPHAS = (0.02, 0.05, 0.1, 0.2, 0.4)
 
 LogPost = Callable[[np.ndarray], np.ndarray]
 
@@ -53,94 +46,6 @@ class MapResult:
     optima_log_post: np.ndarray
     n_evaluations: int
     n_block_moves: int = 0
-
-
-def _log_ggx(theta_h: np.ndarray, alpha: float) -> np.ndarray:
-    from bayesbrdf.physics.ndf import ggx_d
-
-    with np.errstate(divide="ignore"):
-        return np.log(ggx_d(np.cos(theta_h), alpha))
-
-
-def tabulated_candidates(
-    coefficient_names: Sequence[str],
-    names: Sequence[str],
-    x: np.ndarray,
-    alphas: Sequence[float] = NDF_START_ALPHAS,
-) -> np.ndarray:
-    """MAP candidates for a tabulated NDF: prior draws with a GGX-shaped spline.
-
-    Prior draws of the spline coefficients are random walks, mostly far from any measured
-    NDF; a MAP search started from them alone wanders. Each row of ``x`` is repeated once per
-    α with the coefficients replaced by the least-squares spline of log D_GGX(α)
-    (:meth:`bayesbrdf.physics.tabulated.SplineNdf.fit`) and ``ndf_tau`` by the rms of its
-    second differences (at least 0.1).
-
-    Parameters
-    ----------
-    coefficient_names : sequence of str
-        ``ndf_c1`` ... ``ndf_c{K-1}`` (``ModelSpec.ndf_coefficient_names``).
-    names : sequence of str
-        The columns of ``x`` (they include the coefficient names and ``ndf_tau``).
-    x : numpy.ndarray
-        (M, P) candidates in natural units, e.g. prior draws.
-    alphas : sequence of float
-        GGX roughnesses.
-
-    Returns
-    -------
-    numpy.ndarray
-        (len(alphas) · M, P) in natural units.
-    """
-    from bayesbrdf.physics.tabulated import spline_ndf
-
-    names = list(names)
-    cols = [names.index(n) for n in coefficient_names]
-    tau_col = names.index("ndf_tau")
-    ndf = spline_ndf(len(cols) + 1)
-    rows = []
-    for a in alphas:
-        coef = ndf.fit(partial(_log_ggx, alpha=a))
-        d2 = np.diff(np.concatenate([[0.0], coef]), 2)
-        block = np.array(x, dtype=float, copy=True)
-        block[:, cols] = coef
-        block[:, tau_col] = max(0.1, float(np.sqrt(np.mean(d2 * d2))))
-        rows.append(block)
-    return np.vstack(rows)
-
-
-def tabulated_from_ggx(
-    coefficient_names: Sequence[str],
-    names: Sequence[str],
-    ggx: dict[str, float],
-) -> dict[str, float]:
-    """A start for a tabulated NDF from a GGX fit: the spline closest to its D.
-
-    Every parameter the two models share is copied; ``alpha`` becomes the coefficients of
-    the least-squares spline of log D_GGX(α) and ``ndf_tau`` the rms of their second
-    differences (at least 0.1). This is the "MAP of a nested model mapped into this one's
-    parameters" of :func:`bayesbrdf.fitting.fit_table`'s ``starts``.
-
-    Parameters
-    ----------
-    coefficient_names : sequence of str
-        ``ModelSpec.ndf_coefficient_names`` of the tabulated model.
-    names : sequence of str
-        Every sampled name of the tabulated model (``sigma0`` too).
-    ggx : dict
-        The GGX model's values (natural units), ``alpha`` included.
-
-    Returns
-    -------
-    dict
-        A value for every name in ``names``.
-    """
-    row = np.array([[float(ggx.get(n, 0.0)) for n in names]])
-    full = tabulated_candidates(coefficient_names, names, row, alphas=(float(ggx["alpha"]),))
-    missing = [n for n in names if n not in ggx and n not in coefficient_names and n != "ndf_tau"]
-    if missing:
-        raise ValueError(f"the GGX values lack {missing[0]!r}")
-    return dict(zip(names, full[0].tolist(), strict=True))
 
 
 def _gradient(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray]:

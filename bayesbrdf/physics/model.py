@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from bayesbrdf.core.errors import BadInput
+from bayesbrdf.inference.priors import NDF_PRIOR_SCALE
 from bayesbrdf.physics.tabulated import DEFAULT_KNOTS, MIN_KNOTS
 
 __all__ = [
@@ -30,7 +31,6 @@ __all__ = [
 DEFAULT_WAVELENGTHS = (0.645, 0.526, 0.444)
 SPECULAR_EFFECTS = ("ggx", "beckmann", "tabulated")
 #: Default half-normal scale of the smoothness scale ``ndf_tau`` of a ``tabulated`` NDF.
-NDF_PRIOR_SCALE = 3.0
 DIFFRACTION_EFFECTS = ("diffraction", "diffraction-achromatic", "diffraction-free", "rayleigh-rice")
 #: ``auto`` stands for ``diffraction`` included only when the derivative test calls for it.
 EFFECTS = ("lambert", *SPECULAR_EFFECTS, *DIFFRACTION_EFFECTS, "auto")

@@ -40,9 +40,9 @@ References
 """
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -52,6 +52,7 @@ from bayesbrdf.core.errors import BadInput
 __all__ = [
     "DEFAULT_KNOTS",
     "MIN_KNOTS",
+    "NDF_START_ALPHAS",
     "NdfQuadrature",
     "SplineNdf",
     "TabulatedNdf",
@@ -59,6 +60,8 @@ __all__ = [
     "default_quadrature",
     "g_over_4cc",
     "spline_ndf",
+    "tabulated_candidates",
+    "tabulated_from_ggx",
 ]
 
 #: Default number of spline coefficients K (c_0 pinned, K - 1 sampled).
@@ -454,3 +457,95 @@ class SplineNdf:
 def spline_ndf(n_knots: int, n_panels: int = 64) -> SplineNdf:
     """A cached :class:`SplineNdf` on ``default_quadrature(n_panels)`` (default 64 panels)."""
     return SplineNdf(n_knots, default_quadrature(n_panels))
+
+
+# ---- starting points: the spline closest to a GGX lobe ------------------------------------
+
+#: GGX roughnesses whose closest splines seed the MAP of a tabulated NDF.
+NDF_START_ALPHAS = (0.02, 0.05, 0.1, 0.2, 0.4)
+
+
+def _log_ggx(theta_h: np.ndarray, alpha: float) -> np.ndarray:
+    from bayesbrdf.physics.ndf import ggx_d  # scipy: only when a start is made
+
+    with np.errstate(divide="ignore"):
+        return np.log(ggx_d(np.cos(theta_h), alpha))
+
+
+def tabulated_candidates(
+    coefficient_names: Sequence[str],
+    names: Sequence[str],
+    x: np.ndarray,
+    alphas: Sequence[float] = NDF_START_ALPHAS,
+) -> np.ndarray:
+    """MAP candidates for a tabulated NDF: prior draws with a GGX-shaped spline.
+
+    Prior draws of the spline coefficients are random walks, mostly far from any measured
+    NDF; a MAP search started from them alone wanders. Each row of ``x`` is repeated once per
+    α with the coefficients replaced by the least-squares spline of log D_GGX(α)
+    (:meth:`bayesbrdf.physics.tabulated.SplineNdf.fit`) and ``ndf_tau`` by the rms of its
+    second differences (at least 0.1).
+
+    Parameters
+    ----------
+    coefficient_names : sequence of str
+        ``ndf_c1`` ... ``ndf_c{K-1}`` (``ModelSpec.ndf_coefficient_names``).
+    names : sequence of str
+        The columns of ``x`` (they include the coefficient names and ``ndf_tau``).
+    x : numpy.ndarray
+        (M, P) candidates in natural units, e.g. prior draws.
+    alphas : sequence of float
+        GGX roughnesses.
+
+    Returns
+    -------
+    numpy.ndarray
+        (len(alphas) · M, P) in natural units.
+    """
+    names = list(names)
+    cols = [names.index(n) for n in coefficient_names]
+    tau_col = names.index("ndf_tau")
+    ndf = spline_ndf(len(cols) + 1)
+    rows = []
+    for a in alphas:
+        coef = ndf.fit(partial(_log_ggx, alpha=a))
+        d2 = np.diff(np.concatenate([[0.0], coef]), 2)
+        block = np.array(x, dtype=float, copy=True)
+        block[:, cols] = coef
+        block[:, tau_col] = max(0.1, float(np.sqrt(np.mean(d2 * d2))))
+        rows.append(block)
+    return np.vstack(rows)
+
+
+def tabulated_from_ggx(
+    coefficient_names: Sequence[str],
+    names: Sequence[str],
+    ggx: dict[str, float],
+) -> dict[str, float]:
+    """A start for a tabulated NDF from a GGX fit: the spline closest to its D.
+
+    Every parameter the two models share is copied; ``alpha`` becomes the coefficients of
+    the least-squares spline of log D_GGX(α) and ``ndf_tau`` the rms of their second
+    differences (at least 0.1). This is the "MAP of a nested model mapped into this one's
+    parameters" of :func:`bayesbrdf.fitting.fit_table`'s ``starts``.
+
+    Parameters
+    ----------
+    coefficient_names : sequence of str
+        ``ModelSpec.ndf_coefficient_names`` of the tabulated model.
+    names : sequence of str
+        Every sampled name of the tabulated model (``sigma0`` too).
+    ggx : dict
+        The GGX model's values (natural units), ``alpha`` included.
+
+    Returns
+    -------
+    dict
+        A value for every name in ``names``.
+    """
+    row = np.array([[float(ggx.get(n, 0.0)) for n in names]])
+    full = tabulated_candidates(coefficient_names, names, row, alphas=(float(ggx["alpha"]),))
+    missing = [n for n in names if n not in ggx and n not in coefficient_names and n != "ndf_tau"]
+    if missing:
+        raise ValueError(f"the GGX values lack {missing[0]!r}")
+    return dict(zip(names, full[0].tolist(), strict=True))
