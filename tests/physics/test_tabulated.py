@@ -95,11 +95,14 @@ def test_random_splines_are_normalised_and_satisfy_the_smith_identity(coef, cos_
     c = np.cumsum(coef)  # wandering coefficients: peaks anywhere, rising or falling
     tab = ndf.tabulated(c)
     assert tab.normalisation() == pytest.approx(1.0, abs=1e-12)
-    # Normalisation by an independent rule (midpoints in u = sqrt(2θh/π), 20000 points).
-    u = (np.arange(20000) + 0.5) / 20000
+    # Normalisation by an independent rule: midpoints in u = sqrt(2θh/π). Its own error goes
+    # as 1/n² times the integrand's curvature: 1.2e-6 at n = 20000 for a spline rising by
+    # e^10 towards grazing (a case hypothesis found), so n = 400000 keeps it below 1e-8.
+    n = 400_000
+    u = (np.arange(n) + 0.5) / n
     th = 0.5 * np.pi * u * u
     d = np.exp(ndf.log_d_theta(th, c))
-    total = np.sum(d * np.cos(th) * np.sin(th) * np.pi * u) * 2 * np.pi / 20000
+    total = np.sum(d * np.cos(th) * np.sin(th) * np.pi * u) * 2 * np.pi / n
     assert total == pytest.approx(1.0, rel=1e-6)
     assert abs(_smith_identity_residual(tab, cos_o)) < 1e-4
 
