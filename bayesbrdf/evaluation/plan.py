@@ -718,7 +718,13 @@ class Plan:
         if self._bands is not None and d != "diffraction-achromatic":
             self._spectral_diffraction = True
             n_bands = self._bands[0].size
-            self._n_terms = (3 if d == "diffraction-free" else 1) * n_bands
+            # Per-channel lobes: one term per (channel, node) whose weight is not 0 (with
+            # quadrature:N the channels' nodes differ, so 2/3 of a dense layout would be 0).
+            self._free_cols = [np.flatnonzero(self._bands[1][c]) for c in range(3)]
+            if d == "diffraction-free":
+                self._n_terms = sum(c.size for c in self._free_cols)
+            else:
+                self._n_terms = n_bands
         else:
             self._n_terms = 1 if d == "diffraction-achromatic" else 3
 
@@ -1032,11 +1038,17 @@ class Plan:
             n_b = lam.size
             wts = wts * (16.0 * np.pi**2 / lam**4 if rr else 1.0)
             if d == "diffraction-free":
-                q = ((b[:, :, None] / lam) ** 2).reshape(w, 3 * n_b)
-                e = np.repeat(expo, n_b, axis=1)
-                mix = np.zeros((w, 3, 3 * n_b))
+                cols = self._free_cols
+                q = np.concatenate([(b[:, c, None] / lam[cols[c]]) ** 2 for c in range(3)], axis=1)
+                e = np.concatenate(
+                    [np.repeat(expo[:, c : c + 1], cols[c].size, axis=1) for c in range(3)], axis=1
+                )
+                mix = np.zeros((w, 3, q.shape[1]))
+                off = 0
                 for c in range(3):
-                    mix[:, c, c * n_b : (c + 1) * n_b] = amp[:, c, None] * wts[c]
+                    k = cols[c].size
+                    mix[:, c, off : off + k] = amp[:, c, None] * wts[c, cols[c]]
+                    off += k
             else:
                 q = (b[:, :1] / lam) ** 2
                 e = np.repeat(expo[:, :1], n_b, axis=1)
