@@ -28,7 +28,6 @@ where each of our models is ≤ the better of the two published fits) and ``fits
 import csv
 import datetime
 import os
-import subprocess
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ import numpy as np
 
 from bayesbrdf.core.atomic import atomic_path, output_folder
 from bayesbrdf.core.errors import BadInput, WorkFailed
+from bayesbrdf.core.versions import git_commit
 
 __all__ = [
     "EPS",
@@ -244,22 +244,6 @@ def read_runs(folders: Sequence[str | os.PathLike]) -> tuple[list[RunModel], lis
     return runs, skipped
 
 
-def _commit() -> str:
-    """The git commit of the checkout the package runs from ('unknown' outside one)."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() or "unknown"
-
-
 def _check_published(
     tables: Mapping[str, tuple[str, Mapping[str, Any], Path]], materials: Sequence[str]
 ) -> None:
@@ -354,7 +338,7 @@ def bench_fits(
     }
     _check_published(tables, materials)
     outside = [str(r.path) for r in run_models if r.material not in materials]
-    commit = _commit()
+    commit = git_commit()
     if log is not None:  # every check passed: say what will be scored
         for r in run_models:
             state = "converged" if r.converged else "NOT converged"

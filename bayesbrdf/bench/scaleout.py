@@ -44,6 +44,7 @@ from typing import Any
 
 from bayesbrdf.batch.executors import WORKER_ENV
 from bayesbrdf.core.errors import BadInput
+from bayesbrdf.core.versions import git_commit
 
 __all__ = [
     "DEFAULT_BATCH_ARGS",
@@ -373,24 +374,6 @@ class _LoadSampler:
         self._thread.join()
 
 
-def _git_commit() -> str | None:
-    """The checkout's commit (``+dirty`` when bayesbrdf's files differ from it), or None."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        sha = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True, text=True, timeout=10, check=True,
-        ).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
-             "bayesbrdf"],
-            capture_output=True, text=True, timeout=10, check=True,
-        ).stdout.strip()  # fmt: skip
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return sha + ("+dirty" if dirty else "")
-
-
 def _machine() -> dict[str, Any]:
     cpu = platform.processor() or platform.machine()
     with contextlib.suppress(OSError):
@@ -535,7 +518,7 @@ def bench_scaleout(
     result: dict[str, Any] = {
         "benchmark": "scaleout",
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "commit": _git_commit(),
+        "commit": git_commit(),
         "machine": _machine(),
         "sources": sources,
         "batch_args": list(batch_args),

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from bayesbrdf.core.versions import git_commit
 from bayesbrdf.physics.model import DEFAULT_WAVELENGTHS
 
 pytestmark = pytest.mark.slow
@@ -48,23 +49,6 @@ HEADER = [
     "wall_s",
     "commit",
 ]
-
-
-def _commit() -> str:
-    """The commit the row was computed at (``+dirty`` with uncommitted changes), or ``""``.
-
-    Changes under results/ do not count: the first case of a run rewrites this CSV.
-    """
-    import subprocess
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", *args], cwd=ROOT, capture_output=True, text=True, check=False
-        ).stdout.strip()
-
-    head = git("rev-parse", "--short", "HEAD")
-    dirty = head and git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!results")
-    return head + ("+dirty" if dirty else "")
 
 
 def _write_row(row: dict) -> None:
@@ -108,7 +92,7 @@ def test_verdict_on_preset(preset, noise):
         "loo_reliable": ";".join(f"{h}={int(v)}" for h, v in s["loo_reliable"].items()),
         "converged": ";".join(f"{h}={int(v)}" for h, v in s["converged"].items()),
         "wall_s": round(s["wall_s"], 1),
-        "commit": _commit(),
+        "commit": git_commit(short=True),
     }
     for pair, v in s["delta"].items():
         row[f"delta_{pair}"] = round(v["delta"], 2)
