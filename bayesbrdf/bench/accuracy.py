@@ -55,7 +55,6 @@ a start: it checks that the benchmark runs and produces every column (in the tes
 errors are not those of converged posteriors.
 """
 
-import csv
 import math
 import os
 import platform
@@ -67,7 +66,7 @@ from typing import Any
 
 import numpy as np
 
-from bayesbrdf.core.atomic import atomic_path, output_folder
+from bayesbrdf.core.atomic import output_folder, write_rows_csv
 from bayesbrdf.core.errors import BadInput
 
 __all__ = [
@@ -663,15 +662,8 @@ def write_csv(path: str | os.PathLike, rows: Sequence[Mapping], config: Mapping)
         "post_error: max |mean - truth|/sd over physical parameters; covered: share in the "
         "94 % HDI; means over seeds",
     ]
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as f:
-            for line in header:
-                f.write(f"# {line}\n")
-            w = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: _fmt(r[k]) for k in COLUMNS})
-    return path
+    out = ({k: _fmt(r[k]) for k in COLUMNS} for r in rows)
+    return write_rows_csv(path, COLUMNS, out, comments=header)
 
 
 def _fmt(v):

@@ -25,7 +25,6 @@ where each of our models is ≤ the better of the two published fits) and ``fits
 (:func:`bayesbrdf.plots.fits.plot_fits`) are written with ``out=``.
 """
 
-import csv
 import datetime
 import os
 import time
@@ -36,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from bayesbrdf.core.atomic import atomic_path, output_folder
+from bayesbrdf.core.atomic import output_folder, write_rows_csv
 from bayesbrdf.core.errors import BadInput, WorkFailed
 from bayesbrdf.core.versions import git_commit
 
@@ -480,15 +479,8 @@ def write_fits_csv(path: str | os.PathLike, result: Mapping[str, Any]) -> Path:
     ]
     if result.get("command"):
         header.append(f"command: {result['command']}")
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as f:
-            for line in header:
-                f.write(f"# {line}\n")
-            wr = csv.DictWriter(f, fieldnames=FITS_COLUMNS, lineterminator="\n")
-            wr.writeheader()
-            for row in result["rows"]:
-                wr.writerow({k: _fmt(row[k]) for k in FITS_COLUMNS})
-    return path
+    rows = ({k: _fmt(row[k]) for k in FITS_COLUMNS} for row in result["rows"])
+    return write_rows_csv(path, FITS_COLUMNS, rows, comments=header)
 
 
 def _fmt(v: Any) -> Any:

@@ -48,7 +48,6 @@ lmfit is a benchmark-only dependency (the ``bench`` extra): it is imported insid
 """
 
 import contextlib
-import csv
 import io
 import math
 import os
@@ -59,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from bayesbrdf.core.atomic import atomic_path, output_folder
+from bayesbrdf.core.atomic import output_folder, write_rows_csv
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.inference.moves import DEFAULT_PILOT
 from bayesbrdf.reduction import Reduced
@@ -637,31 +636,25 @@ def write_peers_csv(path: str | os.PathLike, result: Mapping) -> Path:
             f"{sur['ess_per_s_ratio_sampling_only']:.3g}; per CPU second "
             f"{sur['ess_per_cpu_s_ratio_vs_lmfit']:.3g}",
         )
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as f:
-            for line in header:
-                f.write(f"# {line}\n")
-            wr = csv.DictWriter(f, fieldnames=PEERS_COLUMNS, lineterminator="\n")
-            wr.writeheader()
-            for m in result["methods"]:
-                for name, p in m["parameters"].items():
-                    wr.writerow(
-                        {
-                            "method": m["method"],
-                            "parameter": name,
-                            "truth": _fmt(p["truth"]),
-                            "estimate": _fmt(p["estimate"]),
-                            "sd": _fmt(p["sd"]),
-                            "z": _fmt(p["z"]),
-                            "in_hdi94": int(p["in_hdi94"]) if "in_hdi94" in p else "",
-                            "ess_bulk": _fmt(p.get("ess_bulk", "")),
-                            "ess_per_s": _fmt(p.get("ess_per_s", "")),
-                            "wall_s": _fmt(m["wall_s"]),
-                            "walkers": m.get("walkers", ""),
-                            "steps": m.get("n_steps", ""),
-                        }
-                    )
-    return path
+    rows = (
+        {
+            "method": m["method"],
+            "parameter": name,
+            "truth": _fmt(p["truth"]),
+            "estimate": _fmt(p["estimate"]),
+            "sd": _fmt(p["sd"]),
+            "z": _fmt(p["z"]),
+            "in_hdi94": int(p["in_hdi94"]) if "in_hdi94" in p else "",
+            "ess_bulk": _fmt(p.get("ess_bulk", "")),
+            "ess_per_s": _fmt(p.get("ess_per_s", "")),
+            "wall_s": _fmt(m["wall_s"]),
+            "walkers": m.get("walkers", ""),
+            "steps": m.get("n_steps", ""),
+        }
+        for m in result["methods"]
+        for name, p in m["parameters"].items()
+    )
+    return write_rows_csv(path, PEERS_COLUMNS, rows, comments=header)
 
 
 def _fmt(v):

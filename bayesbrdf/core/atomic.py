@@ -12,12 +12,12 @@ import glob
 import os
 import socket
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 from bayesbrdf.core.errors import BadInput
 
-__all__ = ["atomic_path", "output_folder"]
+__all__ = ["atomic_path", "output_folder", "write_rows_csv"]
 
 
 def output_folder(out: str | os.PathLike | None) -> Path | None:
@@ -102,3 +102,26 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # another user's process
         return True
     return True
+
+
+def write_rows_csv(
+    path: str | os.PathLike,
+    fields: Sequence[str],
+    rows: Iterable[Mapping],
+    *,
+    comments: Sequence[str] = (),
+) -> Path:
+    """Write ``rows`` (mappings of ``fields``) as a CSV, atomically, after ``# comment`` lines.
+
+    Lines end in a bare newline (no carriage return); missing fields are left empty.
+    """
+    import csv
+
+    path = Path(path)
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        for line in comments:
+            f.write(f"# {line}\n")
+        writer = csv.DictWriter(f, fieldnames=list(fields), lineterminator="\n", restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
