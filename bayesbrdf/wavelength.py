@@ -79,7 +79,9 @@ __all__ = [
     "EFFECT_OF",
     "GRAZING_DEG",
     "HYPOTHESES",
+    "MAX_MISFIT_TO_CONTRAST",
     "MAX_RMS_Z_DIFFRACTION",
+    "NAMED_BY",
     "RATIO_TOLERANCE",
     "PAIRS",
     "QUICK_MAX_STEPS",
@@ -100,6 +102,9 @@ __all__ = [
     "knee_check",
     "lobe_curves",
     "map_parameters",
+    "misfit_excess",
+    "misfit_ratio",
+    "misfit_summary",
     "nested_below",
     "nesting_warnings",
     "paired_difference",
@@ -109,6 +114,7 @@ __all__ = [
     "region_masks",
     "residual_map",
     "residual_summary",
+    "smooth_misfit",
     "wavelength_test",
     "with_specular",
 ]
@@ -135,8 +141,9 @@ CV_METHODS = ("auto", "psis", "kfold")
 #: Format of the summary document: 2 added ``cv``, ``kfold``, ``cv_reliable``, the block
 #: standard errors (``se_block``, ``dse_block``, ``dse_pointwise``; ``se``/``dse`` are now the
 #: larger of the block and pointwise ones), ``elpd_diffraction``, ``delta_diffraction``,
-#: ``residuals`` and the ``model-inadequate`` reason.
-SUMMARY_FORMAT = 2
+#: ``residuals`` and the ``model-inadequate`` reason; 3 added ``misfit``,
+#: ``max_misfit_to_contrast``, ``sigma0`` and the ``misfit-exceeds-contrast`` reason.
+SUMMARY_FORMAT = 3
 #: The specular-peak region: θh below this (degrees). With the MERL θh mapping (90° (i/90)²)
 #: that is the first 30 θh rows; it holds a GGX lobe down to half its peak for α up to ~0.27
 #: (half maximum at θh ≈ 0.64 α).
@@ -156,6 +163,14 @@ REGIONS = ("diffraction", "specular", "grazing", "rest")
 #: truths fitted with one lobe the diffraction cells' rms was 0.66–0.90 while the specular
 #: peak's was 1.55–1.86 (σ0 absorbs the peak's misfit).
 MAX_RMS_Z_DIFFRACTION = 2.0
+#: ``misfit-exceeds-contrast`` when the smooth misfit of the hypothesis a verdict names, over the
+#: diffraction-shaped cells, exceeds this multiple of how far its prediction there lies from the
+#: hypothesis the verdict rejects (:func:`misfit_summary`, DESIGN §7). At 1 the named model is
+#: further from the data than from the alternative it rules out, so which of two wrong lobes is
+#: less wrong decides the ELPD, not the wavelength law. Unlike ``model-inadequate`` it is in log ρ,
+#: not in units of the fitted σ0, so a misfit that is large everywhere trips it too. Provisional
+#: until the calibration under misspecification has run at scale.
+MAX_MISFIT_TO_CONTRAST = 1.0
 #: ``ratios-disagree`` compares H_free's b-ratio HDIs with the verdict's predictions; an HDI is
 #: widened by this share of the prediction, the evaluation plan's accuracy budget (DESIGN §4).
 RATIO_TOLERANCE = 1e-3
@@ -497,6 +512,8 @@ def decide(
     rms_diffraction: float | None = None,
     max_rms: float = MAX_RMS_Z_DIFFRACTION,
     ratios: Mapping[str, Mapping[str, float]] | None = None,
+    misfit: Mapping | None = None,
+    max_misfit: float = MAX_MISFIT_TO_CONTRAST,
 ) -> tuple[str, list[dict[str, str]]]:
     """The verdict of DESIGN §7, gated on the diagnostics, and the reasons for it.
 
@@ -543,6 +560,10 @@ def decide(
     ratios : mapping, optional
         H_free's ``b_R/b_G`` and ``b_B/b_G`` (:func:`ratio_summary`: ``hdi_low``,
         ``hdi_high`` and the predictions ``H_lambda``, ``H_0``); None: not checked.
+    misfit : mapping, optional
+        :func:`misfit_summary` of the three fits; None: not checked.
+    max_misfit : float
+        Largest misfit-to-contrast ratio (:func:`misfit_excess`) that lets a verdict stand.
 
     Returns
     -------
@@ -550,8 +571,8 @@ def decide(
         ``(verdict, reasons)``: the verdict is one of :data:`VERDICTS`; each reason is a dict
         with a machine-readable ``code`` and a ``message``. The codes that make a verdict
         ``inconclusive`` are ``too-few-cells``, ``knee-not-observed``, ``not-converged:H``,
-        ``cv-unreliable:H``, ``nesting-violated:H``, ``model-inadequate`` and
-        ``ratios-disagree``; the last reason
+        ``cv-unreliable:H``, ``nesting-violated:H``, ``model-inadequate``,
+        ``misfit-exceeds-contrast`` and ``ratios-disagree``; the last reason
         is always the ELPD comparison, ``elpd`` (the verdict stands) or ``elpd-alone``
         (gated), with the ELPD's own verdict under ``verdict``.
 
@@ -647,6 +668,9 @@ def decide(
     else:
         by_elpd = "inconclusive"
         why = f"no hypothesis decisive at {factor:g} dse"
+    excess = None if misfit is None else misfit_excess(by_elpd, misfit, max_misfit)
+    if excess:
+        gates.append(_reason("misfit-exceeds-contrast", excess))
     disagree = None if ratios is None else ratio_disagreement(by_elpd, ratios)
     if disagree:
         gates.append(_reason("ratios-disagree", disagree))
@@ -930,6 +954,8 @@ class ResidualMap:
     z : numpy.ndarray
         (90, 90, 3) standardized residual ``(y − m) / sqrt(E[σ0²] + s_noise²)`` with m the
         posterior-mean model log ρ̄ (NaN where nothing is observed).
+    r : numpy.ndarray
+        (90, 90, 3) raw residual ``y − m`` in log ρ (NaN where nothing is observed).
     regions : dict
         Region -> (90, 90, 3) bool (:func:`region_masks`).
     summary : dict
@@ -941,6 +967,7 @@ class ResidualMap:
     theta_h: np.ndarray
     theta_d: np.ndarray
     z: np.ndarray = field(repr=False)
+    r: np.ndarray = field(repr=False)
     regions: dict = field(repr=False)
     summary: dict = field(repr=False)
 
@@ -989,8 +1016,183 @@ def residual_map(
         theta_h=pred.theta_h,
         theta_d=pred.theta_d,
         z=pred.z,
+        r=np.where(pred.observed, pred.y - pred.m, np.nan),
         regions=regions,
         summary=residual_summary(pred.z, pred.observed, regions),
+    )
+
+
+def smooth_misfit(r: np.ndarray, mask: np.ndarray) -> dict:
+    """The smooth part of a residual field over a set of cells, in log ρ.
+
+    White noise differs between neighbouring cells; a misfit of the model's shape barely
+    does. The noise variance is estimated as half the mean squared difference of ``r``
+    between cells adjacent in θh or θd (same channel, both in ``mask``), and the smooth
+    misfit is ``sqrt(max(rms² − noise², 0))``, rms the root mean square of ``r`` over the
+    mask (not centred: a constant offset is misfit). On a correct model it is near 0 whatever
+    the noise; on the nbrdf reconstructions, whose tables are smooth, it is nearly the whole
+    residual. Without a pair of adjacent cells the noise cannot be separated and the whole
+    rms counts as misfit.
+
+    Parameters
+    ----------
+    r : numpy.ndarray
+        (90, 90, 3) residual ``y − m`` (NaN where nothing is observed), e.g.
+        :attr:`ResidualMap.r`.
+    mask : numpy.ndarray
+        (90, 90, 3) bool, the cells to summarise.
+
+    Returns
+    -------
+    dict
+        ``{n, rms, noise, smooth}``; the last three are None when no cell is selected.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from bayesbrdf.wavelength import smooth_misfit
+    >>> r = np.random.default_rng(0).normal(0.0, 0.02, (90, 90, 3)) + 0.1
+    >>> s = smooth_misfit(r, np.ones((90, 90, 3), dtype=bool))
+    >>> round(s["smooth"], 2), round(s["noise"], 2)
+    (0.1, 0.02)
+    """
+    r = np.asarray(r, dtype=float)
+    sel = np.asarray(mask, dtype=bool) & np.isfinite(r)
+    v = r[sel]
+    if not v.size:
+        return {"n": 0, "rms": None, "noise": None, "smooth": None}
+    rms2 = float(np.mean(v * v))
+    d = [
+        np.diff(r, axis=axis)[sel[:-1] & sel[1:] if axis == 0 else sel[:, :-1] & sel[:, 1:]]
+        for axis in (0, 1)
+    ]
+    d2 = np.concatenate(d) ** 2
+    noise2 = min(0.5 * float(np.mean(d2)), rms2) if d2.size else 0.0
+    return {
+        "n": int(v.size),
+        "rms": math.sqrt(rms2),
+        "noise": math.sqrt(noise2) if d2.size else None,
+        "smooth": math.sqrt(rms2 - noise2),
+    }
+
+
+def misfit_summary(residuals: Mapping[str, ResidualMap]) -> dict:
+    """Smooth misfit of each hypothesis and the contrast between them, on the diffraction cells.
+
+    What ``misfit-exceeds-contrast`` (:func:`decide`) reads: per hypothesis,
+    :func:`smooth_misfit` of its residual over the diffraction-shaped cells; per pair ``A-B``
+    of :data:`PAIRS`, the rms over the same cells of the difference of their posterior-mean
+    predictions (``r_B − r_A = m_A − m_B``), how far apart the two hypotheses' lobes are where
+    the question lives.
+
+    Parameters
+    ----------
+    residuals : mapping
+        Hypothesis -> :class:`ResidualMap` (:func:`residual_map`), with the same regions.
+
+    Returns
+    -------
+    dict
+        ``{"smooth": {H: ...}, "rms": {H: ...}, "noise": {H: ...}, "contrast": {"A-B": ...},
+        "n": cells × channels}``, in log ρ; None where no cell is selected.
+    """
+    mask = residuals[HYPOTHESES[0]].regions["diffraction"]
+    parts = {h: smooth_misfit(residuals[h].r, mask) for h in HYPOTHESES}
+    out: dict = {k: {h: parts[h][k] for h in HYPOTHESES} for k in ("smooth", "rms", "noise")}
+    out["n"] = parts[HYPOTHESES[0]]["n"]
+    out["contrast"] = {}
+    for a, b in PAIRS:
+        d = (residuals[b].r - residuals[a].r)[np.asarray(mask, dtype=bool)]
+        d = d[np.isfinite(d)]
+        out["contrast"][f"{a}-{b}"] = float(np.sqrt(np.mean(d * d))) if d.size else None
+    return out
+
+
+#: The hypothesis each definite verdict names, and those it rejects.
+NAMED_BY = {
+    "consistent": ("H_lambda", ("H_0",)),
+    "wavelength-independent": ("H_0", ("H_lambda",)),
+    "inconsistent": ("H_free", ("H_lambda", "H_0")),
+}
+
+
+def misfit_ratio(verdict: str, misfit: Mapping) -> tuple[float, str] | None:
+    """How far the hypothesis ``verdict`` names misfits, against what separates it.
+
+    The smooth misfit of the named hypothesis (:data:`NAMED_BY`) on the diffraction-shaped
+    cells over the contrast to the closest hypothesis the verdict rejects
+    (:func:`misfit_summary`).
+
+    Parameters
+    ----------
+    verdict : str
+        The ELPD's verdict.
+    misfit : mapping
+        :func:`misfit_summary`.
+
+    Returns
+    -------
+    tuple or None
+        ``(ratio, closest)``; None for ``inconclusive`` or without diffraction-shaped cells.
+        A zero contrast gives an infinite ratio.
+    """
+    if verdict not in NAMED_BY:
+        return None
+    named, rejected = NAMED_BY[verdict]
+    m = misfit["smooth"][named]
+    contrast = misfit["contrast"]
+    cs = [contrast.get(f"{named}-{g}", contrast.get(f"{g}-{named}")) for g in rejected]
+    if m is None or any(c is None for c in cs):
+        return None
+    c, closest = min(zip(cs, rejected, strict=True))
+    return (m / c if c > 0 else math.inf), closest
+
+
+def misfit_excess(
+    verdict: str, misfit: Mapping, max_ratio: float = MAX_MISFIT_TO_CONTRAST
+) -> str | None:
+    """Why the named hypothesis's misfit outweighs what separates it, or None.
+
+    For a definite ``verdict``, the hypothesis it names (:data:`NAMED_BY`) must fit the
+    diffraction-shaped cells more closely than its lobe differs there from the closest
+    hypothesis the verdict rejects: ``smooth ≤ max_ratio · contrast``
+    (:func:`misfit_ratio`). Otherwise the ELPD ranks two lobes by how they absorb a
+    misfit, not by the wavelength law.
+
+    Parameters
+    ----------
+    verdict : str
+        The ELPD's verdict.
+    misfit : mapping
+        :func:`misfit_summary`.
+    max_ratio : float
+        Largest misfit-to-contrast ratio that lets the verdict stand.
+
+    Returns
+    -------
+    str or None
+        The reason's message, or None when the check passes or does not apply.
+
+    Examples
+    --------
+    >>> from bayesbrdf.wavelength import misfit_excess
+    >>> misfit = {"smooth": {"H_lambda": 0.2, "H_0": 0.25, "H_free": 0.18},
+    ...           "contrast": {"H_lambda-H_0": 0.05, "H_free-H_lambda": 0.03,
+    ...                        "H_free-H_0": 0.06}}
+    >>> misfit_excess("consistent", misfit)[:44]
+    'H_lambda misfits the diffraction-shaped cell'
+    >>> misfit_excess("inconclusive", misfit) is None
+    True
+    """
+    got = misfit_ratio(verdict, misfit)
+    if got is None or got[0] <= max_ratio:
+        return None
+    named = NAMED_BY[verdict][0]
+    ratio, closest = got
+    return (
+        f"{named} misfits the diffraction-shaped cells by {misfit['smooth'][named]:.3f} in log ρ "
+        f"(smooth rms), {ratio:.2f} × the distance of its lobe there from {closest}'s (at most "
+        f"{max_ratio:g}): the ELPD ranks how the lobes absorb a misfit, not the wavelength law"
     )
 
 
@@ -1369,6 +1571,7 @@ def wavelength_test(
     best = max(HYPOTHESES, key=lambda h: elpd_values[h])
     residuals = {h: residual_map(fits[h], h, name, seed=options.seed) for h in HYPOTHESES}
     rms_diff = residuals[best].summary["diffraction"]["all"]["rms"]
+    misfit = misfit_summary(residuals)
     converged = {h: bool(run_info(fits[h].run)["sampling"]["converged"]) for h in HYPOTHESES}
     n_params = {h: len(fits[h].spec.parameter_names) for h in HYPOTHESES}
     ratios, wl_ratios = ratio_summary(fits)
@@ -1383,6 +1586,7 @@ def wavelength_test(
         cv=method,
         rms_diffraction=rms_diff,
         ratios=ratios,
+        misfit=misfit,
     )
     unreliable = [h for h in HYPOTHESES if not loo_json[h]["reliable"]]
     warnings = []
@@ -1445,6 +1649,14 @@ def wavelength_test(
             f"(y - m) / sqrt(E[sigma0^2] + s_noise^2), m the posterior-mean model log rho over "
             f"{RESIDUAL_DRAWS} draws"
         ),
+        "misfit": misfit,
+        "max_misfit_to_contrast": MAX_MISFIT_TO_CONTRAST,
+        "sigma0": {
+            h: _stat(_draws(fits[h], "sigma0"))
+            if "sigma0" in fits[h].run["posterior"].data_vars
+            else None
+            for h in HYPOTHESES
+        },
         "converged": converged,
         "hypotheses": {h: specs[h].name for h in HYPOTHESES},
         "specular": specs["H_lambda"].specular,

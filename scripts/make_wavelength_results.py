@@ -11,7 +11,9 @@ fine structure are the network's) and writes, under ``results/``:
   cells alone), H_free's b_R/b_G and b_B/b_G (mean, 94 % HDI) beside the predictions of H_λ
   (1) and H_0 (λ_R/λ_G, λ_B/λ_G), the cross-validation used and its reliability, the largest
   Pareto k, convergence (max nested R-hat, min bulk ESS), the best hypothesis's rms
-  standardized residual on the diffraction cells, wall time, and the commit that computed it;
+  standardized residual on the diffraction cells, each hypothesis's σ0 and smooth misfit on
+  those cells with the misfit-to-contrast ratio of the ELPD's verdict (rows since format 3),
+  wall time, and the commit that computed it;
 - ``wavelength_nbrdf.json``: the full summaries, keyed by material;
 - ``wavelength_nbrdf_fig2a.png``: the 2015 paper's figure 2(a), one row per material.
 
@@ -38,7 +40,13 @@ from bayesbrdf.fitting import FitOptions, with_quick
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.physics.model import SPECULAR_EFFECTS, ModelSpec
 from bayesbrdf.plots import plot_wavelength, save_figure
-from bayesbrdf.wavelength import CV_METHODS, QUICK_MAX_STEPS, wavelength_test, with_specular
+from bayesbrdf.wavelength import (
+    CV_METHODS,
+    QUICK_MAX_STEPS,
+    misfit_ratio,
+    wavelength_test,
+    with_specular,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 #: (material, kind): two metals asked for by name, then metals, plastics, paints and fabrics.
@@ -121,6 +129,12 @@ def row_of(name: str, kind: str, s: dict, commit: str) -> dict:
     row["min_ess_bulk"] = ";".join(f"{h}={conv[h]['min_ess_bulk']:.0f}" for h in HYPOTHESES)
     row["residual_best"] = s["residual_best"]
     row["rms_z_diffraction"] = _round(s["rms_z_diffraction"], 3)
+    misfit = s["misfit"]
+    for h in HYPOTHESES:
+        row[f"sigma0_{h}"] = _round((s["sigma0"][h] or {}).get("mean"), 4)
+        row[f"misfit_{h}"] = _round(misfit["smooth"][h], 4)
+    got = misfit_ratio(s["elpd_verdict"], misfit)
+    row["misfit_to_contrast"] = None if got is None else _round(min(got[0], 1e6), 3)
     row["max_steps"] = s["max_steps"]
     row["wall_s"] = _round(s["wall_s"], 1)
     row["commit"] = commit
@@ -199,7 +213,8 @@ def main(argv=None) -> int:
         }
         rows[name] = row_of(name, kinds.get(name, ""), summaries[name], commit)
         order = [m for m in names if m in rows] + [m for m in rows if m not in names]
-        write_rows_csv(csv_path, list(rows[order[0]]), [rows[m] for m in order])
+        fields = list(dict.fromkeys(k for m in order for k in rows[m]))  # older rows: fewer
+        write_rows_csv(csv_path, fields, [rows[m] for m in order])
         write_json(json_path, {m: summaries[m] for m in order if m in summaries})
         print(
             f"[{i}/{len(names)}] {name}: {res.summary['verdict']} "

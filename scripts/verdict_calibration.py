@@ -68,10 +68,18 @@ EFFECT = {
 FIELDS = [
     "truth_class", "misspecification", "dataset", "verdict", "elpd_verdict", "reasons",
     "verdict_free_wavelengths", "n_diffraction_cells", "converged", "cv", "rms_z_diffraction",
-    "quick", "wall_s", "commit",
+    "misfit_to_contrast", "quick", "wall_s", "commit",
 ]  # fmt: skip
 #: Adam epochs of the nbrdf smoothing (the authors' 100).
 NBRDF_EPOCHS = 100
+
+
+def _misfit_ratio(s: dict) -> float | None:
+    """The misfit-to-contrast ratio of the ELPD's own verdict (None when it has none)."""
+    from bayesbrdf.wavelength import misfit_ratio
+
+    got = misfit_ratio(s["elpd_verdict"], s["misfit"])
+    return None if got is None else _round(min(got[0], 1e6), 3)
 
 
 def _round(value: float | None, digits: int) -> float | None:
@@ -179,6 +187,7 @@ def run_one(
         "converged": sum(bool(v) for v in s["converged"].values()),
         "cv": s["cv"]["method"],
         "rms_z_diffraction": _round(s["rms_z_diffraction"], 3),
+        "misfit_to_contrast": _misfit_ratio(s),
         "quick": int(quick),
     }
     if free_wavelengths:

@@ -117,6 +117,10 @@ def test_a_row_without_diffraction_cells(monkeypatch):
         "converged": {"H_lambda": True, "H_0": False, "H_free": True},
         "cv": {"method": "psis"},
         "rms_z_diffraction": None,
+        "misfit": {
+            "smooth": dict.fromkeys(("H_lambda", "H_0", "H_free")),
+            "contrast": dict.fromkeys(("H_lambda-H_0", "H_free-H_lambda", "H_free-H_0")),
+        },
     }
 
     class Result:
@@ -128,4 +132,5 @@ def test_a_row_without_diffraction_cells(monkeypatch):
     monkeypatch.setattr(wl, "wavelength_test", lambda *a, **k: res)
     row = vc.run_one("none", "none", 0, quick=True, free_wavelengths=False)
     assert row["rms_z_diffraction"] is None and row["converged"] == 2
+    assert row["misfit_to_contrast"] is None
     assert row["reasons"] == "too-few-cells;elpd-alone" and row["quick"] == 1

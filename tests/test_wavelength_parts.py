@@ -521,6 +521,102 @@ def test_model_inadequate_gates_the_verdict():
     assert decide(*_cmp(elpd), n_cells=500, rms_diffraction=float("nan"))[0] == "inconclusive"
 
 
+def test_smooth_misfit_separates_a_smooth_offset_from_white_noise():
+    from bayesbrdf.wavelength import smooth_misfit
+
+    rng = np.random.default_rng(8)
+    th = np.linspace(0.0, 1.5, 90)[:, None, None]
+    smooth = 0.15 * np.cos(2.0 * th) * np.ones((90, 90, 3))  # varies slowly across cells
+    noise = rng.normal(0.0, 0.03, (90, 90, 3))
+    mask = np.zeros((90, 90, 3), dtype=bool)
+    mask[20:60, 10:50] = True
+    truth = math.sqrt(np.mean(smooth[mask] ** 2))
+    s = smooth_misfit(smooth + noise, mask)
+    assert s["n"] == mask.sum()
+    assert s["noise"] == pytest.approx(0.03, rel=0.05)
+    assert s["smooth"] == pytest.approx(truth, rel=0.05)
+    assert s["rms"] == pytest.approx(math.sqrt(truth**2 + 0.03**2), rel=0.05)
+    # white noise alone: (nearly) no smooth misfit, however large the noise
+    pure = smooth_misfit(10.0 * noise, mask)
+    assert pure["smooth"] < 0.3 * pure["noise"]  # sqrt of a ~2 % difference of variances
+    # unobserved cells are skipped; isolated cells cannot split noise from misfit
+    r = smooth + noise
+    r[30:40] = np.nan
+    assert smooth_misfit(r, mask)["n"] == mask.sum() - 10 * 40 * 3
+    lone = np.zeros_like(mask)
+    lone[::2, ::2] = True
+    s = smooth_misfit(noise, lone)
+    assert s["noise"] is None and s["smooth"] == s["rms"]
+    assert smooth_misfit(noise, np.zeros_like(mask)) == {
+        "n": 0, "rms": None, "noise": None, "smooth": None
+    }  # fmt: skip
+
+
+def _residual_maps(offsets, mask):
+    """ResidualMaps whose residual on ``mask`` is a constant per hypothesis."""
+    from bayesbrdf.wavelength import ResidualMap
+
+    maps = {}
+    for h, off in offsets.items():
+        r = np.full((90, 90, 3), np.nan)
+        r[mask] = off
+        maps[h] = ResidualMap(
+            name="s", hypothesis=h, theta_h=np.zeros(90), theta_d=np.zeros(90), z=r, r=r,
+            regions={"diffraction": mask}, summary={},
+        )  # fmt: skip
+    return maps
+
+
+def test_misfit_summary_contrast_is_the_distance_between_predictions():
+    from bayesbrdf.wavelength import misfit_summary
+
+    mask = np.zeros((90, 90, 3), dtype=bool)
+    mask[10:30, 10:30] = True
+    m = misfit_summary(_residual_maps({"H_lambda": 0.02, "H_0": -0.1, "H_free": 0.05}, mask))
+    assert m["n"] == mask.sum()
+    assert m["smooth"]["H_0"] == pytest.approx(0.1) and m["noise"]["H_0"] == 0.0
+    assert m["contrast"]["H_lambda-H_0"] == pytest.approx(0.12)
+    assert m["contrast"]["H_free-H_lambda"] == pytest.approx(0.03)
+    assert m["contrast"]["H_free-H_0"] == pytest.approx(0.15)
+
+
+@pytest.mark.parametrize(
+    ("elpd", "smooth", "contrast", "gated"),
+    [
+        # consistent: H_lambda's misfit against its distance from H_0
+        ({"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}, (0.02, 0.2, 0.02), (0.1, 0, 0), False),
+        ({"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}, (0.2, 0.25, 0.2), (0.1, 0, 0), True),
+        # wavelength-independent: H_0's misfit against its distance from H_lambda
+        ({"H_lambda": 0.0, "H_0": 1000.0, "H_free": 1000.0}, (0.3, 0.05, 0.05), (0.1, 0, 0), False),
+        ({"H_lambda": 0.0, "H_0": 1000.0, "H_free": 1000.0}, (0.3, 0.15, 0.15), (0.1, 0, 0), True),
+        # inconsistent: H_free's misfit against the closer of the two it rejects
+        ({"H_lambda": 0.0, "H_0": 0.0, "H_free": 1000.0}, (0.3, 0.3, 0.05), (0, 0.06, 0.3), False),
+        ({"H_lambda": 0.0, "H_0": 0.0, "H_free": 1000.0}, (0.3, 0.3, 0.05), (0, 0.04, 0.3), True),
+    ],
+)
+def test_misfit_exceeds_contrast_gates_the_verdict(elpd, smooth, contrast, gated):
+    from bayesbrdf.wavelength import NAMED_BY, PAIRS
+
+    misfit = {
+        "smooth": dict(zip(HYPOTHESES, smooth, strict=True)),
+        "contrast": {f"{a}-{b}": c for (a, b), c in zip(PAIRS, contrast, strict=True)},
+    }
+    expected, _ = decide(*_cmp(elpd), n_cells=500)
+    assert expected != "inconclusive"
+    verdict, reasons = decide(*_cmp(elpd), n_cells=500, misfit=misfit)
+    codes = [r["code"] for r in reasons]
+    assert (verdict == "inconclusive") is gated and ("misfit-exceeds-contrast" in codes) is gated
+    assert reasons[-1]["verdict"] == expected
+    # the threshold is on the ratio of the named hypothesis's misfit to its nearest contrast
+    named, rejected = NAMED_BY[expected]
+    pair = {frozenset(k.split("-", 1)): c for k, c in misfit["contrast"].items()}
+    ratio = misfit["smooth"][named] / min(pair[frozenset((named, g))] for g in rejected)
+    assert (ratio > 1.0) is gated
+    for factor, kept in ((1.01, True), (0.99, False)):
+        verdict, _ = decide(*_cmp(elpd), n_cells=500, misfit=misfit, max_misfit=ratio * factor)
+        assert (verdict == expected) is kept
+
+
 def test_cv_unreliable_message_names_the_method():
     elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
     bad = {**ALL, "H_0": False}

@@ -145,7 +145,7 @@ def _num(x: float | None, fmt: str = ".1f") -> str:
 
 
 def format_wavelength(s: dict) -> str:
-    """A readable report of a wavelength-test summary (format 1 or 2)."""
+    """A readable report of a wavelength-test summary (formats 1 to 3)."""
     cv = s.get("cv") or {"method": "psis"}
     kfold = s.get("kfold") or {}
     lines = [
@@ -201,6 +201,20 @@ def format_wavelength(s: dict) -> str:
         lines.append(
             f"  rms on diffraction-shaped cells {_num(s['rms_z_diffraction'], '.2f')} "
             f"(model-inadequate above {s['max_rms_z_diffraction']:g})"
+        )
+    misfit = s.get("misfit")
+    if misfit:
+        lines += ["", "on the diffraction-shaped cells, in log rho: smooth misfit (noise)  sigma0"]
+        for h in s["elpd"]:
+            sigma0 = (s.get("sigma0") or {}).get(h)
+            lines.append(
+                f"  {h:<10} {_num(misfit['smooth'][h], '.3f')} ({_num(misfit['noise'][h], '.3f')})"
+                f"  {_num(sigma0 and sigma0['mean'], '.3g')}"
+            )
+        lines.append(
+            "  lobes apart by "
+            + ", ".join(f"{k} {_num(v, '.3f')}" for k, v in misfit["contrast"].items())
+            + f" (misfit-exceeds-contrast above {s['max_misfit_to_contrast']:g}x)"
         )
     lines += ["", f"H_free ratios (94 % HDI)   {'H_lambda':>9}{'H_0':>8}"]
     for key, v in s["ratios"].items():

@@ -74,7 +74,7 @@ def test_metal_diffraction_is_consistent_by_elpd_and_gated(consistent):
 def test_json_keys(consistent):
     s, png = consistent
     assert {"verdict", "elpd", "ratios", "delta", "n_diffraction_cells", "loo_reliable"} <= set(s)
-    assert s["format_version"] == 2
+    assert s["format_version"] == 3
     assert "wall_s" in s and s["wall_s"] > 0
     for h in HYPS:
         e = s["elpd"][h]
@@ -97,6 +97,13 @@ def test_json_keys(consistent):
     assert s["rms_z_diffraction"] == rms and 0.7 < rms < 1.5  # the true model: rms ≈ 1
     n = sum(s["residuals"][best][r]["all"]["n"] for r in s["residuals"][best])
     assert n == s["loo"][best]["n_obs"]  # the regions partition the observations
+    # misfit against contrast: the true hypothesis's lobe sits on the data, H_0's does not
+    m = s["misfit"]
+    assert m["n"] == s["residuals"][best]["diffraction"]["all"]["n"]
+    for h in HYPS:
+        assert 0.0 <= m["smooth"][h] <= m["rms"][h] and s["sigma0"][h]["mean"] > 0
+    assert m["smooth"]["H_lambda"] < 0.5 * m["contrast"]["H_lambda-H_0"]
+    assert not any(r["code"] == "misfit-exceeds-contrast" for r in s["reasons"])
     # Paired differences agree with the ELPDs they come from.
     e = {h: s["elpd"][h]["elpd"] for h in HYPS}
     assert s["delta"]["H_free-H_0"]["delta"] == pytest.approx(e["H_free"] - e["H_0"], rel=1e-9)
