@@ -43,7 +43,9 @@ bitwise identical to an uninterrupted run with the same seed and chunking. Steps
 in memory and written once per chunk (the stock backend reopens the file at every step, which
 measured 15 ms per step and ensemble for 32 walkers in 12 dimensions), in the stock layout:
 ``emcee.backends.HDFBackend(path, name="ensemble_0", read_only=True)`` reads the file. A run
-killed mid-chunk resumes from the last complete chunk. Without ``resume`` an existing backend
+killed mid-chunk resumes from the last complete chunk; one killed inside a flush, from the
+acceptance counts and RNG state of the checkpoint slot whose step matches ``iteration``
+(DESIGN §10). Without ``resume`` an existing backend
 file is replaced. A new backend also stores the run's *start record* (group ``start``: the MAP
 and the walkers' starting points), so that a resumed fit skips its MAP search
 (:func:`read_start_record`).
@@ -99,6 +101,10 @@ _BACKEND_FORMAT = 1
 _FINGERPRINT = "fingerprint_"
 #: Group of a backend holding the start record (the MAP and the walkers' starts).
 _START = "start"
+#: Prefix of an ensemble group's two checkpoint slots: the acceptance counts and RNG state at
+#: a step, written before ``iteration`` so that a kill inside a flush leaves the state of the
+#: step ``iteration`` names in the other slot (:func:`_restore_checkpoint`).
+_SLOT = "bayesbrdf_slot"
 
 
 @dataclass
@@ -241,19 +247,30 @@ def _buffered_backend_class():
             )
 
         def flush(self) -> None:
-            """Write the buffered steps, their acceptance counts and the last RNG state."""
+            """Write the buffered steps, their acceptance counts and the last RNG state.
+
+            The counts and the state go first to the checkpoint slot that does not hold the
+            current ``iteration``'s, then to emcee's own places, then ``iteration``: a kill
+            anywhere in between leaves the previous step's counts and state in the other slot.
+            """
             if not self._steps:
                 return
             coords, log_prob, accepted, states = zip(*self._steps, strict=True)
             with self.open("a") as f:
                 g = f[self.name]
                 start, n = int(g.attrs["iteration"]), len(coords)
+                total = np.asarray(g["accepted"][:]) + np.sum(accepted, axis=0)
+                slot = 1 if g.attrs.get(f"{_SLOT}0_step") == start else 0
+                g.attrs[f"{_SLOT}{slot}_accepted"] = total
+                for i, value in enumerate(states[-1]):
+                    g.attrs[f"{_SLOT}{slot}_random_state_{i}"] = value
+                g.attrs[f"{_SLOT}{slot}_step"] = start + n
                 if g["chain"].shape[0] < start + n:
                     g["chain"].resize(start + n, axis=0)
                     g["log_prob"].resize(start + n, axis=0)
                 g["chain"][start : start + n] = np.stack(coords)
                 g["log_prob"][start : start + n] = np.stack(log_prob)
-                g["accepted"][:] += np.sum(accepted, axis=0)
+                g["accepted"][:] = total
                 for i, value in enumerate(states[-1]):
                     g.attrs[f"random_state_{i}"] = value
                 g.attrs["iteration"] = start + n
@@ -282,6 +299,7 @@ def _open_backends(
     expected = _settings(seed=seed, shape=shape, moves=moves, pilot=pilot)
     if resume:
         check_resumable(path, fingerprint, settings=expected)
+        _restore_checkpoint(path, shape[0])
     else:
         if not path.parent.is_dir():
             raise BadInput(f"backend directory {path.parent} does not exist; create it first")
@@ -324,6 +342,41 @@ def _settings(
     if moves == "surrogate":
         settings["pilot"] = int(pilot)
     return settings
+
+
+def _restore_checkpoint(path: Path, n_ensembles: int) -> None:
+    """Put back the acceptance counts and RNG state of the step each group's ``iteration`` names.
+
+    A kill inside a flush can leave emcee's ``accepted`` and ``random_state_*`` one chunk ahead
+    of ``iteration``; the checkpoint slot whose step equals ``iteration`` holds the right ones.
+    A group at step 0 starts afresh (counts zeroed; the sampler seeds its RNG); one written
+    before slots existed is left as it is.
+    """
+    import h5py
+
+    with h5py.File(path, "a") as f:
+        for k in range(n_ensembles):
+            name = f"ensemble_{k}"
+            if name not in f:
+                continue
+            g = f[name]
+            it = int(g.attrs.get("iteration", 0))
+            slots = [s for s in (0, 1) if f"{_SLOT}{s}_step" in g.attrs]
+            if it == 0:  # a first flush that did not finish: start afresh
+                g["accepted"][:] = 0
+                continue
+            if not slots:
+                continue
+            match = [s for s in slots if int(g.attrs[f"{_SLOT}{s}_step"]) == it]
+            if not match:
+                raise BadInput(
+                    f"cannot resume from {path}: {name} is at step {it} but holds no RNG state "
+                    "for it; run without resume"
+                )
+            pre = f"{_SLOT}{match[0]}_"
+            g["accepted"][:] = g.attrs[f"{pre}accepted"]
+            for key in [a for a in g.attrs if a.startswith(f"{pre}random_state_")]:
+                g.attrs[key.removeprefix(pre)] = g.attrs[key]
 
 
 def check_resumable(

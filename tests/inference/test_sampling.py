@@ -165,6 +165,42 @@ def test_run_interrupted_mid_chunk_resumes_bitwise_identically(tmp_path, capsys)
     np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
 
 
+@pytest.mark.parametrize("nth", [3, 5, 6], ids=["first-flush", "ensemble-0", "ensemble-1"])
+def test_a_flush_stopped_before_its_iteration_resumes_bitwise(tmp_path, monkeypatch, nth):
+    """Everything of a chunk written but ``iteration``: the worst a kill inside a flush leaves
+    (emcee's acceptance counts and RNG state one chunk ahead). The resumed run takes the state
+    of the step ``iteration`` names from its checkpoint slot and ends bitwise as an uninterrupted
+    run. ``iteration`` is set twice when the groups are made, then once per ensemble and flush:
+    the 3rd set is ensemble 0's first flush, the 5th and 6th the second flush of each."""
+    starts = _starts(k=2, w=8)
+    settings = dict(seed=4, chunk=30, min_ess=1e9)
+    full = sample_ensembles(gaussian, starts, max_steps=100, **settings)
+    path = tmp_path / "run.h5"
+    original = h5py.AttributeManager.__setitem__
+    count = {"n": 0}
+
+    def stopped(self, name, value):
+        if name == "iteration":
+            count["n"] += 1
+            if count["n"] == nth:
+                raise RuntimeError("killed inside a flush")
+        original(self, name, value)
+
+    monkeypatch.setattr(h5py.AttributeManager, "__setitem__", stopped)
+    with pytest.raises(RuntimeError, match="killed inside a flush"):
+        sample_ensembles(gaussian, starts, max_steps=100, backend=path, **settings)
+    monkeypatch.setattr(h5py.AttributeManager, "__setitem__", original)
+    with h5py.File(path, "r") as f:
+        g = f["ensemble_0" if nth != 6 else "ensemble_1"]
+        behind = int(g.attrs["iteration"])
+        assert g["chain"].shape[0] > behind  # the chunk's chain made it to the file, not its step
+    resumed = sample_ensembles(
+        gaussian, starts, max_steps=100, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    np.testing.assert_array_equal(resumed.acceptance, full.acceptance)
+
+
 def test_ensembles_share_each_call_and_keep_the_chains_they_have_alone():
     """K ensembles make one log_prob call per half-step (K·W/2 walkers), and each chain is
     bitwise the one plain emcee gives that ensemble alone with the same seed and moves."""
