@@ -916,15 +916,30 @@ def replace_dominance(post: LogPosterior, dominance: DominanceTerm | None) -> Lo
 
 
 def _derived(spec: ModelSpec):
-    """Derived quantities of DESIGN §2.5 that are not sampled."""
-    if spec.diffraction != "rayleigh-rice":
-        return None
+    """Derived quantities that are not sampled.
+
+    Rayleigh-Rice's σ_rms (DESIGN §2.5); a tabulated NDF's half width and GGX-equivalent
+    roughness (DESIGN §2.7).
+    """
     names = (*spec.parameter_names, "sigma0")
-    ia, ib, ic = (names.index(n) for n in ("psd_A", "psd_b", "psd_c"))
+    rayleigh = spec.diffraction == "rayleigh-rice"
+    tabulated = spec.specular == "tabulated"
+    if not (rayleigh or tabulated):
+        return None
 
     def derived(x: np.ndarray) -> dict[str, np.ndarray]:
-        a, b, c = x[:, ia], x[:, ib], x[:, ic]
-        return {"sigma_rms": np.sqrt(2.0 * np.pi * a / (b * b * (c - 1.0)))}
+        out = {}
+        if rayleigh:
+            a, b, c = (x[:, names.index(n)] for n in ("psd_A", "psd_b", "psd_c"))
+            out["sigma_rms"] = np.sqrt(2.0 * np.pi * a / (b * b * (c - 1.0)))
+        if tabulated:
+            from bayesbrdf.physics.tabulated import ggx_equivalent_alpha, spline_ndf
+
+            cols = [names.index(n) for n in spec.ndf_coefficient_names]
+            half = spline_ndf(spec.ndf_knots).half_width(x[:, cols])
+            out["ndf_half_width"] = np.degrees(half)
+            out["alpha_equivalent"] = ggx_equivalent_alpha(half)
+        return out
 
     return derived
 
@@ -975,19 +990,29 @@ def micro_geometry(params: dict, model: dict) -> dict:
         otherwise ``alpha`` (shape), ``correlation_length`` b in µm and ``psd_exponent`` c
         (spatial scale), ``rms_slope`` for Beckmann (α/√2 per axis) and ``sigma_rms`` in µm
         for Rayleigh-Rice, each with ``mean``, ``hdi_low``, ``hdi_high``, ``unit`` (``""``
-        for dimensionless quantities).
+        for dimensionless quantities). For a tabulated NDF ``alpha`` is the GGX roughness of
+        the same half width (``alpha_equivalent``) and ``half_width`` is θ½ in degrees
+        (:meth:`bayesbrdf.physics.tabulated.SplineNdf.half_width`).
     """
     effects = model["model"].split("+")
-    ndf = next((e for e in effects if e in ("ggx", "beckmann")), None)
+    ndf = next((e for e in effects if e in ("ggx", "beckmann", "tabulated")), None)
     b = next((n for n in ("psd_b", "psd_b_G") if n in params), None)
-    if ndf is None or b is None:
+    if ndf is None or b is None or (ndf == "tabulated" and "alpha_equivalent" not in params):
         return {"available": False}
 
     def stat(name: str, unit: str, scale: float = 1.0) -> dict:
         p = params[name]
         return {k: scale * p[k] for k in ("mean", "hdi_low", "hdi_high")} | {"unit": unit}
 
-    out = {"available": True, "ndf": ndf, "alpha": stat("alpha", "")}
+    if ndf == "tabulated":
+        out = {
+            "available": True,
+            "ndf": ndf,
+            "alpha": stat("alpha_equivalent", "(GGX of the same half width)"),
+            "half_width": stat("ndf_half_width", "deg"),
+        }
+    else:
+        out = {"available": True, "ndf": ndf, "alpha": stat("alpha", "")}
     if ndf == "beckmann":
         out["rms_slope"] = stat("alpha", "(per axis)", 1.0 / np.sqrt(2.0))
     out["correlation_length"] = stat(b, "um")

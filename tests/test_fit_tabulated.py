@@ -9,7 +9,7 @@ truth goes in. Both tests take minutes (two MAP searches and a fit), hence ``slo
 import numpy as np
 import pytest
 
-from bayesbrdf.fitting import FitOptions, fit_table, with_quick
+from bayesbrdf.fitting import FitOptions, fit_table, run_summary, with_quick
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.io.synthetic import preset_truth
 from bayesbrdf.physics.model import ModelSpec
@@ -54,6 +54,37 @@ def test_quick_fit_is_finite_recorded_and_near_the_truth():
     coef = np.array([mean[n] for n in SPEC.ndf_coefficient_names])
     log_mean = spline_ndf(SPEC.ndf_knots).log_d_theta(th, coef)
     assert np.sqrt(np.mean((log_mean - log_true) ** 2)) < 0.5
+    mg = run_summary(out.run)["micro_geometry"]
+    assert mg["available"] and mg["ndf"] == "tabulated" and mg["half_width"]["unit"] == "deg"
+    true_half = np.degrees(
+        spline_ndf(SPEC.ndf_knots).half_width(
+            np.array([truth[n] for n in SPEC.ndf_coefficient_names])
+        )
+    )
+    assert mg["half_width"]["mean"] == pytest.approx(float(true_half), rel=0.3)
+
+
+def test_derived_half_width_and_equivalent_alpha_of_a_ggx_shaped_spline():
+    """The run's derived quantities of a tabulated NDF, on splines fitted to known GGX lobes."""
+    from bayesbrdf.fitting import _derived, micro_geometry
+    from bayesbrdf.physics.ndf import ggx_d
+
+    spec = ModelSpec.parse("lambert+tabulated+diffraction", ndf_knots=16)
+    names = (*spec.parameter_names, "sigma0")
+    ndf = spline_ndf(16)
+    x = np.ones((2, len(names)))
+    cols = [names.index(n) for n in spec.ndf_coefficient_names]
+    for row, alpha in enumerate((0.08, 0.3)):
+        x[row, cols] = ndf.fit(lambda th, a=alpha: np.log(ggx_d(np.cos(th), a)))
+    d = _derived(spec)(x)
+    assert set(d) == {"ndf_half_width", "alpha_equivalent"}
+    np.testing.assert_allclose(d["alpha_equivalent"], [0.08, 0.3], rtol=0.03)
+    np.testing.assert_allclose(d["ndf_half_width"], np.degrees(ndf.half_width(x[:, cols])))
+    stat = {"mean": 0.1, "hdi_low": 0.09, "hdi_high": 0.11}
+    params = {n: stat for n in ("alpha_equivalent", "ndf_half_width", "psd_b", "psd_c")}
+    mg = micro_geometry(params, spec.to_dict())
+    assert mg["available"] and mg["alpha"]["mean"] == 0.1 and "half_width" in mg
+    assert _derived(ModelSpec.parse("lambert+ggx+diffraction")) is None
 
 
 @pytest.mark.slow

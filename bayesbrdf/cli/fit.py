@@ -344,7 +344,8 @@ def format_summary(s: dict) -> str:
     mg = s.get("micro_geometry") or {}
     if mg.get("available"):
         parts = []
-        for key in ("alpha", "rms_slope", "correlation_length", "psd_exponent", "sigma_rms"):
+        keys = ("alpha", "half_width", "rms_slope", "correlation_length", "psd_exponent")
+        for key in (*keys, "sigma_rms"):
             if key in mg:
                 v = mg[key]
                 n = _digits([v["mean"], v["hdi_low"], v["hdi_high"]], v["hdi_high"] - v["hdi_low"])

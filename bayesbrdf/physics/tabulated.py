@@ -60,6 +60,7 @@ __all__ = [
     "c_lambda_matrix",
     "default_quadrature",
     "g_over_4cc",
+    "ggx_equivalent_alpha",
     "spline_ndf",
     "tabulated_candidates",
     "tabulated_from_ggx",
@@ -417,6 +418,35 @@ class SplineNdf:
         out = s - self.log_z(coef)[..., None]
         return np.where(th <= _HALF_PI, out, -np.inf)
 
+    def half_width(self, coef: ArrayLike, n_grid: int = 4096) -> np.ndarray:
+        """θ½ (radians): where D first falls to half its peak beyond the peak, shape (...).
+
+        log D is evaluated on ``n_grid`` points uniform in u (dense where narrow peaks are)
+        and the crossing of ``max log D − ln 2`` is interpolated linearly in θh; π/2 when D
+        stays above half its peak. Batches of 1024 coefficient vectors keep the memory small.
+        See :func:`ggx_equivalent_alpha` for a roughness of the same width.
+        """
+        coef = np.asarray(coef, dtype=float)
+        flat = coef.reshape(-1, coef.shape[-1])
+        u = np.linspace(0.0, 1.0, n_grid)
+        th = _HALF_PI * u * u
+        basis = self.basis(u).T
+        out = np.empty(flat.shape[0])
+        for lo in range(0, flat.shape[0], 1024):
+            s = self.full(flat[lo : lo + 1024]) @ basis  # log D up to its constant
+            peak = np.argmax(s, axis=1)
+            below = (s <= s.max(axis=1, keepdims=True) - math.log(2.0)) & (
+                np.arange(n_grid) > peak[:, None]
+            )
+            hit = below.any(axis=1)
+            j = np.where(hit, np.argmax(below, axis=1), n_grid - 1)
+            rows = np.arange(j.size)
+            target = s[rows, peak] - math.log(2.0)
+            s0, s1 = s[rows, j - 1], s[rows, j]
+            w = np.clip((s0 - target) / np.where(s0 > s1, s0 - s1, 1.0), 0.0, 1.0)
+            out[lo : lo + 1024] = np.where(hit, th[j - 1] + w * (th[j] - th[j - 1]), _HALF_PI)
+        return out.reshape(coef.shape[:-1])
+
     def tabulated(self, coef: ArrayLike) -> TabulatedNdf:
         """The :class:`TabulatedNdf` of one coefficient vector (K − 1,)."""
         return TabulatedNdf(self.log_d_nodes(coef), self.quad, normalise=False)
@@ -452,6 +482,28 @@ class SplineNdf:
         target = np.maximum(target, np.max(target) - floor)
         c, *_ = np.linalg.lstsq(self.basis(u), target, rcond=None)
         return np.asarray(c[1:] - c[0])
+
+
+def ggx_equivalent_alpha(theta_half: ArrayLike) -> np.ndarray:
+    """The GGX roughness whose D falls to half its peak at ``theta_half`` (radians).
+
+    D_GGX ∝ 1 / (cos⁴θ (α² + tan²θ)²) is at half its peak where (α² + t²)/(1 + t²) = √2 α²,
+    t = tan θ½, so α = t / sqrt(√2 − 1 + √2 t²): exact for a GGX lobe, and for any other NDF
+    the GGX roughness of the same width (a single-number summary of a tabulated D). A GGX
+    lobe rougher than 2^(−1/4) ≈ 0.84 never falls to half its peak, so θ½ = π/2 gives 0.84.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from bayesbrdf.physics.ndf import ggx_d
+    >>> from bayesbrdf.physics.tabulated import ggx_equivalent_alpha
+    >>> th = np.linspace(0.0, 0.5, 200001)
+    >>> d = ggx_d(np.cos(th), 0.1)
+    >>> float(ggx_equivalent_alpha(th[np.argmax(d <= d[0] / 2)]).round(4))
+    0.1
+    """
+    t = np.tan(np.asarray(theta_half, dtype=float))
+    return t / np.sqrt(math.sqrt(2.0) - 1.0 + math.sqrt(2.0) * t * t)
 
 
 @lru_cache(maxsize=16)

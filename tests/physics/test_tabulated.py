@@ -14,6 +14,7 @@ from bayesbrdf.physics.tabulated import (
     c_lambda_matrix,
     default_quadrature,
     g_over_4cc,
+    ggx_equivalent_alpha,
     spline_ndf,
 )
 
@@ -151,3 +152,41 @@ def test_spline_fit_recovers_a_ggx(alpha):
 def test_spline_refuses_too_few_knots():
     with pytest.raises(BadInput, match="ndf_knots must be an integer >= 4"):
         SplineNdf(3)
+
+
+@pytest.mark.parametrize("alpha", (0.01, 0.05, 0.2, 0.6, 0.8))
+def test_ggx_equivalent_alpha_inverts_the_half_width_of_ggx(alpha):
+    # independent oracle: bisection for D_GGX(θ) = D_GGX(0)/2 on the closed form
+    lo, hi = 0.0, 0.5 * np.pi - 1e-9
+    half = 0.5 * ggx_d(np.array([1.0]), alpha)[0]
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ggx_d(np.array([np.cos(mid)]), alpha)[0] > half else (lo, mid)
+    assert float(ggx_equivalent_alpha(lo)) == pytest.approx(alpha, rel=1e-9)
+    # a GGX rougher than 2^(-1/4) never falls to half its peak: the width saturates there
+    assert float(ggx_equivalent_alpha(0.5 * np.pi)) == pytest.approx(2**-0.25)
+
+
+@settings(max_examples=15, deadline=None)
+@given(coef=_COEF)
+def test_half_width_is_where_the_spline_falls_to_half_its_peak(coef):
+    ndf = spline_ndf(MIN_KNOTS + 3)
+    c = np.cumsum(coef)
+    half = float(ndf.half_width(c))
+    # independent: a much finer grid in θh itself (not in u), on the normalised log D
+    th = np.linspace(0.0, 0.5 * np.pi, 400_001)
+    log_d = ndf.log_d_theta(th, c)
+    peak = int(np.argmax(log_d))
+    below = np.nonzero(log_d[peak:] <= log_d[peak] - np.log(2.0))[0]
+    expected = th[peak + below[0]] if below.size else 0.5 * np.pi
+    # the grid of half_width (4096 points in u) resolves θ to (π/2)·2u·du ≤ 8e-4
+    assert half == pytest.approx(expected, abs=1e-3)
+
+
+def test_half_width_of_batches_and_of_a_fitted_ggx():
+    ndf = spline_ndf(16)
+    coefs = np.stack([ndf.fit(lambda th, a=a: np.log(ggx_d(np.cos(th), a))) for a in (0.1, 0.4)])
+    batch = np.repeat(coefs[None], 1500, axis=0)  # (1500, 2, K - 1): over one batch of 1024
+    half = ndf.half_width(batch)
+    assert half.shape == (1500, 2) and np.all(half == half[0])
+    np.testing.assert_allclose(ggx_equivalent_alpha(half[0]), [0.1, 0.4], rtol=0.02)
