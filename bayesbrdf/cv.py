@@ -28,15 +28,20 @@ standard errors come from the block sums (:func:`block_paired_difference`):
 ``se = sqrt(B) · sd(D_b)`` over the B blocks' sums ``D_b``, with the unbiased sd (ddof 1:
 B is tens, not thousands), so correlation inside a block does not shrink the SE.
 
-Cost. A fold's refit skips the MAP search (one local polish of the full fit's MAP) and samples
-``ceil(fold_steps · n)`` steps, n the full fit's steps (:data:`FOLD_STEPS`, a tenth; at least
-one convergence-check chunk, at most the full fit's cap), from the full fit's last walkers,
-which are already draws of a posterior close to the fold's (a fold leaves out a tenth of the
-cells). K folds of three hypotheses are 3K refits against three full fits, so the speed target
-of issue #20 (K-fold at most 3× PSIS) needs a fold at about a fifteenth of a full fit.
-Its chains are judged by nested R-hat alone (:data:`FOLD_MAX_RHAT`): a short warm chain has
-too few draws for the bulk-ESS rule of a full fit, but its ELPD needs only that the walkers
-have spread over the fold's posterior.
+Cost. A fold's refit skips the MAP search (one local polish of the full fit's MAP) and starts
+from the full fit's last walkers, which are already draws of a posterior close to the fold's
+(a fold leaves out a tenth of the cells). It samples in chunks of ``ceil(fold_steps · n)``
+steps, n the full fit's steps (:data:`FOLD_STEPS`, a tenth; at least one convergence-check
+chunk), and stops at the first chunk whose nested R-hat is at most :data:`FOLD_MAX_RHAT`, or
+after n steps (at most the full fit's cap). Its chains are judged by nested R-hat alone: a
+short warm chain has too few draws for the bulk-ESS rule of a full fit, but its ELPD needs only
+that the walkers have spread over the fold's posterior. K folds of three hypotheses are 3K
+refits against three full fits, so the speed target of issue #20 (K-fold at most 3× PSIS)
+holds while a fold mixes within about a fifteenth of a full fit. On a real reconstruction a
+tenth was not enough (gold-metallic-paint2: worst fold nested R-hat 1.02–2.3 after a tenth of
+the full fits' steps), hence the chunks; a fold that has not mixed after n steps makes the
+estimate unreliable (``cv-unreliable``). A fold too short for the surrogate's pilot takes
+DE + stretch moves.
 
 References
 ----------
@@ -80,7 +85,8 @@ __all__ = [
 BLOCK_SHAPE = (15, 15)
 #: Default number of folds.
 DEFAULT_K = 10
-#: Share of the full fit's steps a fold samples (at least one convergence-check chunk).
+#: A fold samples in chunks of this share of the full fit's steps (at least one
+#: convergence-check chunk), until its chains mix or it has made as many steps as the full fit.
 FOLD_STEPS = 0.1
 #: A fold's chains count as mixed when their worst nested R-hat is at most this.
 FOLD_MAX_RHAT = 1.05
@@ -227,7 +233,13 @@ def block_paired_difference(
 def fold_options(
     options: FitOptions, full: FitOutput, fold_steps: float = FOLD_STEPS
 ) -> FitOptions:
-    """The settings of a fold's refit: a share of the full fit's steps, no backend or bar.
+    """The settings of a fold's refit: chunks of a share of the full fit's steps until mixed.
+
+    The chunk is ``ceil(fold_steps · n)`` steps (at least the full fit's chunk, at most its
+    cap), n the full fit's steps; the fold stops at the first chunk whose nested R-hat is at
+    most :data:`FOLD_MAX_RHAT` (no ESS rule) or after ``max(n, chunk)`` steps; DE + stretch
+    moves (a fold starts from spread walkers; the surrogate's pilot would cost more than it
+    saves); no backend or bar.
 
     Parameters
     ----------
@@ -236,18 +248,19 @@ def fold_options(
     full : FitOutput
         The full-data fit (its number of steps).
     fold_steps : float
-        Share of the full fit's steps, in (0, 1].
+        Share of the full fit's steps per chunk, in (0, 1].
     """
     from bayesbrdf.inference.results import run_info
 
     if not 0.0 < fold_steps <= 1.0:
         raise BadInput(f"fold_steps={fold_steps!r}: must be in (0, 1]")
     n_full = int(run_info(full.run)["sampling"]["n_steps"])
-    steps = max(min(options.chunk, options.max_steps), math.ceil(fold_steps * n_full))
-    steps = min(steps, options.max_steps)
+    chunk = max(min(options.chunk, options.max_steps), math.ceil(fold_steps * n_full))
+    chunk = min(chunk, options.max_steps)
     return replace(
-        options, max_steps=steps, chunk=min(options.chunk, steps), backend=None, resume=False,
-        progress=False,
+        options, max_steps=min(options.max_steps, max(n_full, chunk)), chunk=chunk,
+        min_ess=1.0, max_nested_rhat=FOLD_MAX_RHAT, moves="de-stretch", backend=None,
+        resume=False, progress=False,
     )  # fmt: skip
 
 
@@ -438,7 +451,7 @@ def kfold(
         Seed of the deal of blocks into folds (default ``options.seed``); the same seed and
         data give the same folds for every model, so that ELPDs pair.
     fold_steps : float
-        Share of the full fit's steps a fold samples.
+        Share of the full fit's steps per chunk of a fold (:func:`fold_options`).
     progress : callable, optional
         Told each fold's stages.
 

@@ -159,8 +159,9 @@ def test_kfold_folds_are_whole_blocks_and_elpd_is_the_direct_one(monkeypatch):
         blocks = np.unique(labels[heldout])
         assert np.array_equal(heldout, np.isin(labels, blocks) & (seen == 0) & _observed(obs))
         seen += heldout
-        steps = max(50, math.ceil(cv.FOLD_STEPS * 400))  # a share of the full fit's 400 steps
-        assert options.max_steps == steps and options.chunk == 50 and options.backend is None
+        chunk = max(50, math.ceil(cv.FOLD_STEPS * 400))  # a share of the full fit's 400 steps
+        assert (options.max_steps, options.chunk, options.backend) == (400, chunk, None)
+        assert options.max_nested_rhat == cv.FOLD_MAX_RHAT
     assert np.array_equal(seen > 0, _observed(obs)) and seen.max() == 1
     # folds per observation: whole blocks, 1..K
     for g in np.unique(groups):
@@ -191,13 +192,17 @@ def test_kfold_refuses_more_folds_than_blocks_before_any_refit(monkeypatch):
 
 def test_fold_options():
     full, _ = _fake_full()
+    # chunks of a tenth of the full fit's 400 steps (at least its own chunk), up to 400 steps
     o = cv.fold_options(FitOptions(max_steps=6000, chunk=100, backend="x.h5"), full)
-    assert (o.max_steps, o.chunk, o.backend, o.resume) == (100, 100, None, False)  # one chunk
+    assert (o.max_steps, o.chunk, o.backend, o.resume) == (400, 100, None, False)
     o = cv.fold_options(FitOptions(max_steps=6000, chunk=10), full)
-    assert o.max_steps == math.ceil(cv.FOLD_STEPS * 400)
+    assert (o.max_steps, o.chunk) == (400, math.ceil(cv.FOLD_STEPS * 400))
     o = cv.fold_options(FitOptions(max_steps=6000, chunk=10), full, fold_steps=0.5)
-    assert (o.max_steps, o.chunk) == (200, 10)
+    assert (o.max_steps, o.chunk) == (400, 200)
+    # judged by nested R-hat alone, with plain moves, whatever the full fit's
+    o = cv.fold_options(FitOptions(moves="surrogate"), full)
+    assert (o.max_nested_rhat, o.min_ess, o.moves) == (cv.FOLD_MAX_RHAT, 1.0, "de-stretch")
     o = cv.fold_options(FitOptions(max_steps=60, chunk=60), full)
-    assert o.max_steps == 60  # never more than the full fit's cap
+    assert (o.max_steps, o.chunk) == (60, 60)  # never more than the full fit's cap
     with pytest.raises(BadInput, match="fold_steps"):
         cv.fold_options(FitOptions(), full, fold_steps=0.0)
