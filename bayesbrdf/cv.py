@@ -40,8 +40,8 @@ refits against three full fits, so the speed target of issue #20 (K-fold at most
 holds while a fold mixes within about a fifteenth of a full fit. On a real reconstruction a
 tenth was not enough (gold-metallic-paint2: worst fold nested R-hat 1.02–2.3 after a tenth of
 the full fits' steps), hence the chunks; a fold that has not mixed after n steps makes the
-estimate unreliable (``cv-unreliable``). A fold too short for the surrogate's pilot takes
-DE + stretch moves.
+estimate unreliable (``cv-unreliable``). Folds take DE + stretch moves whatever the full
+fit's: their walkers are already spread, and a surrogate's pilot would cost more than it saves.
 
 References
 ----------
