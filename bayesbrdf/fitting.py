@@ -42,6 +42,7 @@ if TYPE_CHECKING:
     import xarray
 
 __all__ = [
+    "AUTO_SURROGATE_STEPS",
     "QUICK",
     "SCENES",
     "FitOptions",
@@ -52,6 +53,7 @@ __all__ = [
     "fit_table",
     "micro_geometry",
     "quick_description",
+    "resolve_moves",
     "run_summary",
     "stage",
 ]
@@ -114,7 +116,9 @@ class FitOptions:
     raw_fraction : float
         Share of the raw bins for ``scene="raw"``, in (0, 1].
     moves : str
-        The sampler's move set: ``de-stretch`` (emcee's DE and stretch moves, the default) or
+        The sampler's move set: ``auto`` (the default: ``surrogate`` for runs longer than
+        :data:`AUTO_SURROGATE_STEPS` steps, ``de-stretch`` for shorter ones;
+        :func:`resolve_moves`), ``de-stretch`` (emcee's DE and stretch moves) or
         ``surrogate`` (surrogate transitions after a pilot of plain steps; exact, and several
         times more effective samples per step: :mod:`bayesbrdf.inference.moves`).
 
@@ -128,7 +132,7 @@ class FitOptions:
     >>> from bayesbrdf import FitOptions
     >>> opts = FitOptions(seed=3, max_steps=2000)
     >>> opts.ensembles, opts.moves
-    (4, 'de-stretch')
+    (4, 'auto')
     """
 
     walkers: int | None = None
@@ -152,7 +156,7 @@ class FitOptions:
     max_nested_rhat: float = 1.01
     scene: str = "reduced"
     raw_fraction: float = 0.01
-    moves: str = "de-stretch"
+    moves: str = "auto"
 
 
 #: ``--quick``: a short but real run (converged is reported honestly).
@@ -165,6 +169,32 @@ QUICK: dict[str, Any] = {
     "n_map_starts": 2,
     "n_map_starts_free": 2,
 }
+
+
+#: ``moves="auto"`` takes the surrogate transitions when ``max_steps`` exceeds this: the pilot,
+#: the surrogate's refit one pilot later, and steps to sample after them must fit in the run.
+#: Shorter runs (``--quick``'s 200 steps, the wavelength test's quick 60, K-fold refits) take
+#: DE + stretch.
+AUTO_SURROGATE_STEPS = 2 * DEFAULT_PILOT
+
+
+def resolve_moves(options: FitOptions) -> FitOptions:
+    """``options`` with ``moves="auto"`` replaced by the move set it means for this run.
+
+    ``surrogate`` when ``max_steps`` > :data:`AUTO_SURROGATE_STEPS`, else ``de-stretch``; an
+    explicit move set is kept. :func:`fit_table` resolves it first, so a run, its backend and
+    its fingerprint record the move set that ran.
+
+    Examples
+    --------
+    >>> from bayesbrdf.fitting import FitOptions, resolve_moves, with_quick
+    >>> resolve_moves(FitOptions()).moves, resolve_moves(with_quick(FitOptions())).moves
+    ('surrogate', 'de-stretch')
+    """
+    if options.moves != "auto":
+        return options
+    moves = "surrogate" if options.max_steps > AUTO_SURROGATE_STEPS else "de-stretch"
+    return replace(options, moves=moves)
 
 
 def default_walkers(n_parameters: int, walkers: int | None = None) -> int:
@@ -296,8 +326,8 @@ def check_options(options: FitOptions, spec: ModelSpec | None = None) -> None:
             f"min_ess={o.min_ess!r}, max_nested_rhat={o.max_nested_rhat!r}: the convergence "
             "rule needs min_ess > 0 and max_nested_rhat > 1"
         )
-    if o.moves not in MOVE_SETS:
-        raise _bad("moves", o.moves, f"valid: {', '.join(MOVE_SETS)}")
+    if o.moves not in ("auto", *MOVE_SETS):
+        raise _bad("moves", o.moves, f"valid: auto, {', '.join(MOVE_SETS)}")
     if o.moves == "surrogate" and o.max_steps <= DEFAULT_PILOT:
         raise BadInput(
             f"moves='surrogate' needs more steps than its pilot of {DEFAULT_PILOT}; this fit "
@@ -521,6 +551,7 @@ def fit_table(
     t0 = time.perf_counter()
     name = table.name
     check_options(options, spec)
+    options = resolve_moves(options)
     if heldout is not None:
         heldout = _cell_mask(heldout, "heldout")
     if warm is not None and options.resume:

@@ -69,7 +69,7 @@ def draw_truth(i: int) -> dict:
     }
 
 
-def fit_one(i: int, beta: float, quick: bool, moves: str = "de-stretch") -> list[dict]:
+def fit_one(i: int, beta: float, quick: bool, moves: str = "auto") -> list[dict]:
     """Fit dataset ``i`` with dominance weight ``beta``; one row per physical parameter."""
     truth = draw_truth(i)
     table = table_from_truth(truth)
@@ -142,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="quick fits (a smoke run)")
     ap.add_argument("--out", default=str(ROOT / "results"), help="output folder")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    ap.add_argument("--moves", choices=MOVE_SETS, default="de-stretch", help="the fits' move set")
+    ap.add_argument(
+        "--moves", choices=("auto", *MOVE_SETS), default="auto", help="the fits' move set"
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -40,7 +40,7 @@ def add_fit_options(parser: argparse.ArgumentParser) -> None:
     lists what :data:`~bayesbrdf.fitting.QUICK` sets.
     """
     from bayesbrdf.evaluation.plan import PHI_MODES
-    from bayesbrdf.fitting import FitOptions, quick_description
+    from bayesbrdf.fitting import AUTO_SURROGATE_STEPS, FitOptions, quick_description
     from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
     from bayesbrdf.posterior.log_posterior import LIKELIHOODS
 
@@ -120,12 +120,12 @@ def add_fit_options(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--moves",
-        choices=MOVE_SETS,
+        choices=("auto", *MOVE_SETS),
         default=d.moves,
         help="emcee moves: DE + stretch, or surrogate transitions after a pilot (exact; several "
         f"times the effective samples per step; needs --max-steps above its {DEFAULT_PILOT}-step "
-        "pilot) "
-        "(default %(default)s)",
+        f"pilot); auto: surrogate when --max-steps is above {AUTO_SURROGATE_STEPS}, DE + stretch "
+        "otherwise (default %(default)s)",
     )
 
 
