@@ -17,13 +17,16 @@ The same model and data, fitted three ways in one run:
     once at set-up), so both samplers see the same model and the comparison measures the
     machinery, not a cheaper approximation.
 (c) **bayesbrdf** — :func:`bayesbrdf.fitting.fit_table` with its defaults (MAP search, Laplace
-    starts, DE + stretch moves, dominance prior), E ensembles of W walkers; and the same
+    starts, the default moves, dominance prior), E ensembles of W walkers; and the same
     without the dominance prior (``bayesbrdf_fit_no_dominance``: the likelihood's cost alone,
-    the kind of posterior lmfit samples).
-(d) **bayesbrdf, surrogate moves** — the same ``fit`` with ``--moves surrogate``
-    (``bayesbrdf_fit_surrogate``, :mod:`bayesbrdf.inference.moves`): a pilot of 100 plain
-    steps, then exact surrogate transitions (the first 200 steps are burn-in). Run when the
-    budget exceeds the pilot.
+    the kind of posterior lmfit samples). The default moves (``auto``) are the surrogate
+    transitions for budgets above 200 steps (:func:`bayesbrdf.fitting.resolve_moves`): a
+    pilot of 100 plain steps, then exact surrogate transitions (the first 200 steps are
+    burn-in; :mod:`bayesbrdf.inference.moves`); DE + stretch for shorter ones.
+(d) **bayesbrdf, the other move set** — the same ``fit`` with the move set the default did
+    not take: ``--moves de-stretch`` (``bayesbrdf_fit_de_stretch``, key ``de_stretch``) when the
+    default took the surrogate, else ``--moves surrogate`` (``bayesbrdf_fit_surrogate``, key
+    ``surrogate``) when the budget exceeds its pilot.
 
 Both samplers get the same number of walkers (E·W for lmfit) and the same fixed number of
 steps (``fit``'s early stop is switched off with ``min_ess = inf``), and both are judged by the
@@ -35,8 +38,9 @@ chain = walker, and mean, sd and the 94 % HDI through
 time: for ``fit`` its whole wall time (reduction, derivative test, MAP, sampling, run), for
 lmfit only the emcee call (its least-squares start and numpy set-up are reported apart), which
 favours lmfit. ``ess_per_s_ratio_vs_lmfit`` = bayesbrdf's minimum over the physical
-parameters of ESS/s divided by lmfit-emcee's (default moves); the target is >= 10.
-``surrogate.ess_per_s_ratio_vs_lmfit`` is the same for (d).
+parameters of ESS/s, with the default settings, divided by lmfit-emcee's (lmfit's default
+moves); the target is >= 10. ``de_stretch.ess_per_s_ratio_vs_lmfit`` (or
+``surrogate.…``) is the same for (d).
 
 Posterior differences, stated: lmfit's priors are uniform in the natural parameters inside
 the same ranges (bayesbrdf's are log-uniform for scales) and its noise model is one σ
@@ -391,15 +395,16 @@ def bayesbrdf_fit(
     seed,
     quick,
     dominance: bool = True,
-    moves: str = "de-stretch",
+    moves: str = "auto",
 ) -> dict:
     """(c), (d) bayesbrdf's ``fit`` with its defaults and a fixed number of steps.
 
     ``dominance=False`` turns the dominance prior off (``--det-prior-weight 0``): the same
-    kind of posterior as lmfit's, at the likelihood's cost alone. ``moves="surrogate"`` is
-    ``--moves surrogate``.
+    kind of posterior as lmfit's, at the likelihood's cost alone. ``moves`` is ``--moves``
+    (an explicit set names the method ``bayesbrdf_fit_surrogate`` or
+    ``bayesbrdf_fit_de_stretch``).
     """
-    from bayesbrdf.fitting import QUICK, FitOptions, fit_table
+    from bayesbrdf.fitting import QUICK, FitOptions, fit_table, resolve_moves
     from bayesbrdf.inference.results import run_info, summarize
 
     quick_options: dict[str, Any] = (
@@ -429,9 +434,10 @@ def bayesbrdf_fit(
         "tau_max": float(max(sampling["tau"].values())),
         "map_s": float(out.map_s),
         "sampling_s": float(run_info(out.run)["timings"]["sampling_s"]),
+        "moves": resolve_moves(options).moves,
     }
     method = "bayesbrdf_fit" + ("" if dominance else "_no_dominance")
-    method += "_surrogate" if moves == "surrogate" else ""
+    method += "" if moves == "auto" else "_" + moves.replace("-", "_")
     return _scored(method, summarize(out.run), truth, out.wall_s, cpu, extra)
 
 
@@ -460,8 +466,7 @@ def bench_peers(
     no_dominance : bool
         Also run ``fit`` without the dominance prior (``bayesbrdf_fit_no_dominance``).
     surrogate : bool
-        Also run ``fit --moves surrogate`` (``bayesbrdf_fit_surrogate``) when ``steps``
-        exceeds its pilot.
+        Also run ``fit`` with the move set the default did not take (d).
     out : path, optional
         Folder for ``peers.csv``.
     log : callable, optional
@@ -475,9 +480,11 @@ def bench_peers(
         ``recovered``, ``min_ess_per_s``), ``ess_per_s_ratio_vs_lmfit``,
         ``ess_per_s_ratio_sampling_only`` (bayesbrdf's ESS per second of sampling alone),
         ``target_met``, ``ess_per_s_ratio_no_dominance_vs_lmfit``, the same three ratios
-        and ``target_met`` of (d) under ``surrogate`` (None when it did not run), ``files``.
+        and ``target_met`` of (d) under ``de_stretch`` or ``surrogate`` (None when it did not
+        run), ``files``; ``workload.moves`` is the move set the default took.
     """
     from bayesbrdf.evaluation.plan import get_num_threads
+    from bayesbrdf.fitting import FitOptions, resolve_moves
     from bayesbrdf.io.synthetic import PRESETS, synthetic_table
     from bayesbrdf.reduction import reduce_table
 
@@ -526,11 +533,13 @@ def bench_peers(
         )  # fmt: skip
         methods.append(b0)
         _say(log, b0)
+    default_moves = resolve_moves(FitOptions(max_steps=steps)).moves
+    other = "de-stretch" if default_moves == "surrogate" else "surrogate"
     bs = None
-    if surrogate and steps > DEFAULT_PILOT:
+    if surrogate and (other == "de-stretch" or steps > DEFAULT_PILOT):
         bs = bayesbrdf_fit(
             table, spec, truth, walkers=walkers, ensembles=ensembles, steps=steps, seed=seed,
-            quick=quick, moves="surrogate",
+            quick=quick, moves=other,
         )  # fmt: skip
         methods.append(bs)
         _say(log, bs)
@@ -545,6 +554,7 @@ def bench_peers(
             "walkers": walkers * ensembles,
             "ensembles_bayesbrdf": ensembles,
             "steps": steps,
+            "moves": default_moves,
             "seed": seed,
             "numpy_vs_plan_max_abs_log_diff": check,
             "threads_bayesbrdf": get_num_threads(),
@@ -559,12 +569,13 @@ def bench_peers(
         "ess_per_s_ratio_no_dominance_vs_lmfit": (
             float(b0["min_ess_per_s"] / lm["min_ess_per_s"]) if b0 is not None else None
         ),
+        "de_stretch": None,
         "surrogate": None,
         "files": {},
     }
     if bs is not None:
         s_ratio, s_sampling, s_cpu = _ratios(bs, lm)
-        result["surrogate"] = {
+        result[other.replace("-", "_")] = {
             "ess_per_s_ratio_vs_lmfit": s_ratio,
             "ess_per_s_ratio_sampling_only": s_sampling,
             "ess_per_cpu_s_ratio_vs_lmfit": s_cpu,
@@ -620,22 +631,24 @@ def write_peers_csv(path: str | os.PathLike, result: Mapping) -> Path:
         f"samplers: {w['walkers']} walkers x {w['steps']} steps each (bayesbrdf: "
         f"{w['ensembles_bayesbrdf']} ensembles), seed {w['seed']}; burn-in/thinning by "
         "bayesbrdf's rule for both; ESS = arviz-stats bulk",
-        f"ess_per_s_ratio_vs_lmfit {result['ess_per_s_ratio_vs_lmfit']:.3g} (fit's whole wall "
-        f"time vs lmfit's emcee call); sampling only {result['ess_per_s_ratio_sampling_only']:.3g}"
-        f"; per CPU second {result['ess_per_cpu_s_ratio_vs_lmfit']:.3g}; target >= 10",
+        f"ess_per_s_ratio_vs_lmfit {result['ess_per_s_ratio_vs_lmfit']:.3g} (default settings, "
+        f"{w.get('moves', 'de-stretch')} moves; fit's whole wall time vs lmfit's emcee call); "
+        f"sampling only {result['ess_per_s_ratio_sampling_only']:.3g}; per CPU second "
+        f"{result['ess_per_cpu_s_ratio_vs_lmfit']:.3g}; target >= 10",
         f"machine: {w['cpu_count']} CPUs, bayesbrdf {w['threads_bayesbrdf']} threads, lmfit 1 "
         f"thread, load average {w['load_average']:.2f}; numpy vs plan max |log diff| "
         f"{w['numpy_vs_plan_max_abs_log_diff']:.1e}",
     ]
-    sur = result.get("surrogate")
-    if sur:
-        header.insert(
-            4,
-            "with --moves surrogate: ess_per_s_ratio_vs_lmfit "
-            f"{sur['ess_per_s_ratio_vs_lmfit']:.3g}; sampling only "
-            f"{sur['ess_per_s_ratio_sampling_only']:.3g}; per CPU second "
-            f"{sur['ess_per_cpu_s_ratio_vs_lmfit']:.3g}",
-        )
+    for key, flag in (("de_stretch", "de-stretch"), ("surrogate", "surrogate")):
+        alt = result.get(key)
+        if alt:
+            header.insert(
+                4,
+                f"with --moves {flag}: ess_per_s_ratio_vs_lmfit "
+                f"{alt['ess_per_s_ratio_vs_lmfit']:.3g}; sampling only "
+                f"{alt['ess_per_s_ratio_sampling_only']:.3g}; per CPU second "
+                f"{alt['ess_per_cpu_s_ratio_vs_lmfit']:.3g}",
+            )
     rows = (
         {
             "method": m["method"],

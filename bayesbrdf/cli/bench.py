@@ -229,8 +229,10 @@ def peers_text(r: dict) -> str:
             f"{(f'{ess:10.3f}' if ess is not None else '         -')} "
             f"{m['post_error']:10.2f} {'yes' if m['recovered'] else 'no'}"
         )
+    moves = r["workload"].get("moves", "de-stretch")
     lines.append(
-        f"ess_per_s_ratio_vs_lmfit  {r['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
+        f"ess_per_s_ratio_vs_lmfit  {r['ess_per_s_ratio_vs_lmfit']:.2f}  (default settings, "
+        f"{moves} moves; target >= 10: "
         f"{'met' if r['target_met'] else 'not met'}); sampling time only "
         f"{r['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
         f"{r['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
@@ -240,15 +242,16 @@ def peers_text(r: dict) -> str:
             "ess_per_s_ratio_no_dominance_vs_lmfit  "
             f"{r['ess_per_s_ratio_no_dominance_vs_lmfit']:.2f}"
         )
-    if r.get("surrogate"):
-        sur = r["surrogate"]
-        lines.append(
-            f"with --moves surrogate: ess_per_s_ratio_vs_lmfit  "
-            f"{sur['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
-            f"{'met' if sur['target_met'] else 'not met'}); sampling time only "
-            f"{sur['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
-            f"{sur['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
-        )
+    for key, flag in (("de_stretch", "de-stretch"), ("surrogate", "surrogate")):
+        alt = r.get(key)
+        if alt:
+            lines.append(
+                f"with --moves {flag}: ess_per_s_ratio_vs_lmfit  "
+                f"{alt['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
+                f"{'met' if alt['target_met'] else 'not met'}); sampling time only "
+                f"{alt['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
+                f"{alt['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
+            )
     for kind, path in r.get("files", {}).items():
         lines.append(f"wrote {kind}: {path}")
     return "\n".join(lines)

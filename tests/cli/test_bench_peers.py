@@ -75,3 +75,46 @@ def test_kept_draws_follow_the_samplers_rule(monkeypatch):
     monkeypatch.setattr(diagnostics, "integrated_time", lambda c: np.full(2, 50.0))
     short, burn_s, thin_s, _ = kept_draws(x[:100])  # shorter than 5 tau: half the chain
     assert (burn_s, thin_s) == (50, 25) and short.shape == (w, 2, 2)
+
+
+@pytest.mark.parametrize(
+    ("steps", "default", "other"),
+    [(1000, "surrogate", "de-stretch"), (150, "de-stretch", "surrogate")],
+)
+def test_the_default_moves_are_measured_beside_the_other_set(
+    monkeypatch, tmp_path, steps, default, other
+):
+    """The headline ratio is the default settings' (auto moves); the other set runs beside."""
+    import bayesbrdf.bench.peers as peers
+    from bayesbrdf.cli.bench import peers_text
+
+    def scored(method, ess):
+        p = {n: {"truth": 1.0, "estimate": 1.0, "sd": 0.1, "z": 0.0, "ess_bulk": ess,
+                 "ess_per_s": ess} for n in NAMES}  # fmt: skip
+        return {"method": method, "parameters": p, "wall_s": 1.0, "sampling_s": 0.5,
+                "min_ess_per_s": ess, "min_ess_per_cpu_s": ess, "post_error": 0.0,
+                "recovered": True, "x": {}, "sigma": 0.01}  # fmt: skip
+
+    calls = []
+
+    def fake_fit(table, spec, truth, *, moves="auto", dominance=True, **kw):
+        calls.append((moves, dominance))
+        ran = default if moves == "auto" else moves
+        return scored(f"bayesbrdf_fit_{moves}", 40.0 if ran == "surrogate" else 4.0)
+
+    monkeypatch.setattr(peers, "least_squares_fit", lambda *a, **k: scored("ls", 1.0))
+    monkeypatch.setattr(peers, "lmfit_emcee_fit", lambda *a, **k: scored("lmfit_emcee", 2.0))
+    monkeypatch.setattr(peers, "bayesbrdf_fit", fake_fit)
+    r = peers.bench_peers(steps=steps, out=tmp_path)
+    assert calls == [("auto", True), ("auto", False), (other, True)]
+    assert r["workload"]["moves"] == default and r[default.replace("-", "_")] is None
+    fast, slow = 40.0 / 2.0, 4.0 / 2.0
+    assert r["ess_per_s_ratio_vs_lmfit"] == (fast if default == "surrogate" else slow)
+    assert r[other.replace("-", "_")]["ess_per_s_ratio_vs_lmfit"] == (
+        slow if default == "surrogate" else fast
+    )
+    assert r["target_met"] is (default == "surrogate")
+    text = peers_text(r)
+    assert f"default settings, {default} moves" in text and f"with --moves {other}" in text
+    header = (tmp_path / "peers.csv").read_text()
+    assert f"{default} moves" in header and f"with --moves {other}" in header

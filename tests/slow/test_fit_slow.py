@@ -21,6 +21,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize("preset", ["metal-diffraction", "plastic", "sharp"])
 def test_full_recovery(preset):
+    from bayesbrdf.core.versions import git_commit
     from bayesbrdf.fitting import FitOptions, fit_table, run_summary
     from bayesbrdf.io.sources import open_source
     from bayesbrdf.physics.model import ModelSpec
@@ -47,6 +48,7 @@ def test_full_recovery(preset):
                 int(s["converged"]),
                 s["n_steps"],
                 round(s["wall_s"], 1),
+                git_commit(short=True),
             ]
         )
     _append(ROOT / "results" / "full_recovery.csv", rows, preset)  # written pass or fail
@@ -70,11 +72,12 @@ def _append(path: Path, rows: list, preset: str) -> None:
         "converged",
         "n_steps",
         "wall_s",
+        "commit",
     ]
     old = []
     if path.exists():
         with open(path, newline="") as f:
-            old = [r for r in csv.reader(f)][1:]
+            old = [r + [""] * (len(header) - len(r)) for r in csv.reader(f)][1:]
     old = [r for r in old if r[0] != preset] + [[str(v) for v in r] for r in rows]
     from bayesbrdf.core.atomic import atomic_path
 
