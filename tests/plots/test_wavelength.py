@@ -100,8 +100,8 @@ def residual_map_data():
     z[:, 80:] = np.nan
     observed = np.isfinite(z)
     return ResidualMap(
-        name="synthetic", hypothesis="H_lambda", theta_h=th, theta_d=td, z=z, regions=regions,
-        summary=residual_summary(z, observed, regions),
+        name="synthetic", hypothesis="H_lambda", theta_h=th, theta_d=td, z=z, r=0.1 * z,
+        regions=regions, summary=residual_summary(z, observed, regions),
     )  # fmt: skip
 
 
