@@ -1,6 +1,8 @@
 """The emcee moves of the sampler (DESIGN §6): the DE + stretch mixture, and its surrogate form.
 
-``"de-stretch"`` (the default) is emcee's ``DEMove`` (weight 0.8) and ``StretchMove`` (0.2).
+``"de-stretch"`` is emcee's ``DEMove`` (weight 0.8) and ``StretchMove`` (0.2). A fit's default
+(``moves="auto"``, :func:`bayesbrdf.fitting.resolve_moves`) takes ``"surrogate"`` for runs of
+more than 200 steps and ``"de-stretch"`` for shorter ones.
 Both are random walks: on the 12-parameter BRDF posteriors their autocorrelation time is
 ~25-35 steps, near the limit of any random-walk proposal in 12 dimensions.
 

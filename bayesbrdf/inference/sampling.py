@@ -627,7 +627,8 @@ def sample_ensembles(
     names : sequence of str, optional
         Parameter names for the diagnostics (default ``p0``, ``p1``, ...).
     moves : {"de-stretch", "surrogate"}, default "de-stretch"
-        The move set (:mod:`bayesbrdf.inference.moves`).
+        The move set (:mod:`bayesbrdf.inference.moves`); a fit's default, ``auto``, is resolved
+        before it gets here (:func:`bayesbrdf.fitting.resolve_moves`).
     pilot : int, default :data:`DEFAULT_PILOT`
         ``moves="surrogate"``: plain steps before each ensemble's surrogate is fitted to the
         last three quarters of them. The surrogate is fitted once more at step ``2 pilot``, to
