@@ -142,7 +142,8 @@ CV_METHODS = ("auto", "psis", "kfold")
 #: standard errors (``se_block``, ``dse_block``, ``dse_pointwise``; ``se``/``dse`` are now the
 #: larger of the block and pointwise ones), ``elpd_diffraction``, ``delta_diffraction``,
 #: ``residuals`` and the ``model-inadequate`` reason; 3 added ``misfit``,
-#: ``max_misfit_to_contrast``, ``sigma0`` and the ``misfit-exceeds-contrast`` reason.
+#: ``misfit_to_contrast`` (of the ELPD's own verdict), ``max_misfit_to_contrast``, ``sigma0``
+#: and the ``misfit-exceeds-contrast`` reason.
 SUMMARY_FORMAT = 3
 #: The specular-peak region: θh below this (degrees). With the MERL θh mapping (90° (i/90)²)
 #: that is the first 30 θh rows; it holds a GGX lobe down to half its peak for α up to ~0.27
@@ -1148,6 +1149,11 @@ def misfit_ratio(verdict: str, misfit: Mapping) -> tuple[float, str] | None:
     return (m / c if c > 0 else math.inf), closest
 
 
+def _capped_ratio(got: tuple[float, str] | None) -> float | None:
+    """A :func:`misfit_ratio` for the summary: a zero contrast's infinity capped at 1e6 (JSON)."""
+    return None if got is None else min(got[0], 1e6)
+
+
 def misfit_excess(
     verdict: str, misfit: Mapping, max_ratio: float = MAX_MISFIT_TO_CONTRAST
 ) -> str | None:
@@ -1650,6 +1656,7 @@ def wavelength_test(
             f"{RESIDUAL_DRAWS} draws"
         ),
         "misfit": misfit,
+        "misfit_to_contrast": _capped_ratio(misfit_ratio(reasons[-1]["verdict"], misfit)),
         "max_misfit_to_contrast": MAX_MISFIT_TO_CONTRAST,
         "sigma0": {
             h: _stat(_draws(fits[h], "sigma0"))

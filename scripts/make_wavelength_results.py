@@ -40,13 +40,7 @@ from bayesbrdf.fitting import FitOptions, with_quick
 from bayesbrdf.io.sources import open_source
 from bayesbrdf.physics.model import SPECULAR_EFFECTS, ModelSpec
 from bayesbrdf.plots import plot_wavelength, save_figure
-from bayesbrdf.wavelength import (
-    CV_METHODS,
-    QUICK_MAX_STEPS,
-    misfit_ratio,
-    wavelength_test,
-    with_specular,
-)
+from bayesbrdf.wavelength import CV_METHODS, QUICK_MAX_STEPS, wavelength_test, with_specular
 
 ROOT = Path(__file__).resolve().parents[1]
 #: (material, kind): two metals asked for by name, then metals, plastics, paints and fabrics.
@@ -133,8 +127,7 @@ def row_of(name: str, kind: str, s: dict, commit: str) -> dict:
     for h in HYPOTHESES:
         row[f"sigma0_{h}"] = _round((s["sigma0"][h] or {}).get("mean"), 4)
         row[f"misfit_{h}"] = _round(misfit["smooth"][h], 4)
-    got = misfit_ratio(s["elpd_verdict"], misfit)
-    row["misfit_to_contrast"] = None if got is None else _round(min(got[0], 1e6), 3)
+    row["misfit_to_contrast"] = _round(s["misfit_to_contrast"], 3)
     row["max_steps"] = s["max_steps"]
     row["wall_s"] = _round(s["wall_s"], 1)
     row["commit"] = commit

@@ -74,14 +74,6 @@ FIELDS = [
 NBRDF_EPOCHS = 100
 
 
-def _misfit_ratio(s: dict) -> float | None:
-    """The misfit-to-contrast ratio of the ELPD's own verdict (None when it has none)."""
-    from bayesbrdf.wavelength import misfit_ratio
-
-    got = misfit_ratio(s["elpd_verdict"], s["misfit"])
-    return None if got is None else _round(min(got[0], 1e6), 3)
-
-
 def _round(value: float | None, digits: int) -> float | None:
     """None (no diffraction-shaped cell, say) stays None: an empty CSV field."""
     return None if value is None else round(float(value), digits)
@@ -187,7 +179,7 @@ def run_one(
         "converged": sum(bool(v) for v in s["converged"].values()),
         "cv": s["cv"]["method"],
         "rms_z_diffraction": _round(s["rms_z_diffraction"], 3),
-        "misfit_to_contrast": _misfit_ratio(s),
+        "misfit_to_contrast": _round(s["misfit_to_contrast"], 3),
         "quick": int(quick),
     }
     if free_wavelengths:

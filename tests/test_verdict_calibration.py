@@ -117,10 +117,7 @@ def test_a_row_without_diffraction_cells(monkeypatch):
         "converged": {"H_lambda": True, "H_0": False, "H_free": True},
         "cv": {"method": "psis"},
         "rms_z_diffraction": None,
-        "misfit": {
-            "smooth": dict.fromkeys(("H_lambda", "H_0", "H_free")),
-            "contrast": dict.fromkeys(("H_lambda-H_0", "H_free-H_lambda", "H_free-H_0")),
-        },
+        "misfit_to_contrast": None,
     }
 
     class Result:

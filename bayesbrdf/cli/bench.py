@@ -216,6 +216,8 @@ def accuracy_text(r: dict) -> str:
 
 def peers_text(r: dict) -> str:
     """The readable form of the peers benchmark's result."""
+    from bayesbrdf.bench.peers import other_moves
+
     w = r["workload"]
     lines = [
         f"data         synthetic:{w['preset']} ({w['n_obs']} observations), model {w['model']}",
@@ -242,16 +244,14 @@ def peers_text(r: dict) -> str:
             "ess_per_s_ratio_no_dominance_vs_lmfit  "
             f"{r['ess_per_s_ratio_no_dominance_vs_lmfit']:.2f}"
         )
-    for key, flag in (("de_stretch", "de-stretch"), ("surrogate", "surrogate")):
-        alt = r.get(key)
-        if alt:
-            lines.append(
-                f"with --moves {flag}: ess_per_s_ratio_vs_lmfit  "
-                f"{alt['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
-                f"{'met' if alt['target_met'] else 'not met'}); sampling time only "
-                f"{alt['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
-                f"{alt['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
-            )
+    for flag, alt in other_moves(r):
+        lines.append(
+            f"with --moves {flag}: ess_per_s_ratio_vs_lmfit  "
+            f"{alt['ess_per_s_ratio_vs_lmfit']:.2f}  (target >= 10: "
+            f"{'met' if alt['target_met'] else 'not met'}); sampling time only "
+            f"{alt['ess_per_s_ratio_sampling_only']:.2f}; per CPU second "
+            f"{alt['ess_per_cpu_s_ratio_vs_lmfit']:.2f}"
+        )
     for kind, path in r.get("files", {}).items():
         lines.append(f"wrote {kind}: {path}")
     return "\n".join(lines)

@@ -103,6 +103,10 @@ def test_json_keys(consistent):
     for h in HYPS:
         assert 0.0 <= m["smooth"][h] <= m["rms"][h] and s["sigma0"][h]["mean"] > 0
     assert m["smooth"]["H_lambda"] < 0.5 * m["contrast"]["H_lambda-H_0"]
+    from bayesbrdf.wavelength import misfit_ratio
+
+    named = misfit_ratio(s["elpd_verdict"], m)
+    assert s["misfit_to_contrast"] == (None if named is None else min(named[0], 1e6))
     assert not any(r["code"] == "misfit-exceeds-contrast" for r in s["reasons"])
     # Paired differences agree with the ELPDs they come from.
     e = {h: s["elpd"][h]["elpd"] for h in HYPS}
