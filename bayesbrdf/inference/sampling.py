@@ -11,8 +11,9 @@ How a run goes:
    affine-invariant stretch move (``StretchMove``, weight 0.2: robust, and it keeps walkers
    moving when DE's difference vectors are poorly scaled). With ``moves="surrogate"`` the
    ensembles make ``pilot`` such steps, then fit a surrogate of the log posterior to them
-   (again at ``2 pilot``, then fixed), and 80 % of the later steps are exact surrogate
-   transitions (:mod:`bayesbrdf.inference.moves`); burn-in is then at least ``2 pilot``.
+   (again every ``pilot`` steps until two fits in a row succeed,
+   :mod:`bayesbrdf.inference.schedule`), and 80 % of the later steps are exact surrogate
+   transitions (:mod:`bayesbrdf.inference.moves`); burn-in ends after the last fit.
 3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
    steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
    into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
@@ -78,7 +79,8 @@ from bayesbrdf.inference.moves import (
     TRANSITION_WEIGHT,
     emcee_moves,
 )
-from bayesbrdf.inference.surrogate import QuadraticSurrogate, fit_surrogate
+from bayesbrdf.inference.schedule import FAILED, FITTED, SETTLED, SETTLED_SHARE, SurrogateSchedule
+from bayesbrdf.inference.surrogate import fit_surrogate
 
 __all__ = [
     "BACKEND_MARKER",
@@ -467,61 +469,30 @@ def _backend_attrs(path: Path) -> dict:
     return attrs
 
 
-def _fit_steps(pilot: int) -> tuple[int, int]:
-    """The steps at which surrogates are fitted: the pilot's end, and once more a pilot later.
+def _fit_surrogate(sampler, move, backend, step: int, pilot: int, noise, may_settle: bool) -> str:
+    """Fit one ensemble's surrogate to its last ``3 pilot / 4`` steps before ``step``.
 
-    The first fit sees the pilot's plain steps, walkers still spreading from their starting
-    balls, and can extrapolate poorly in directions they have not yet explored; the second
-    sees a pilot's worth of transitions, nearly independent draws. After it the kernel is
-    fixed (finite adaptation, at fixed steps: the chain stays ergodic for the posterior), and
-    the draws before it are burn-in: keeping the first transitions' draws, made with the
-    pilot's surrogate, delayed nested R-hat ≤ 1.01 on a calibration dataset from step 300 to
-    600.
-    """
-    return pilot, 2 * pilot
-
-
-def _install_surrogates(
-    samplers: list, transitions: list, backends: list, step: int, pilot: int, noise
-) -> None:
-    """Give each ensemble's transition move the surrogate of the step-``step`` fit.
-
-    It is fitted to the draws of the last ``3 pilot / 4`` steps before ``step``, and stored in
-    the ensemble's backend group (with ``step``), from where a resumed run reads it back.
+    Returns the outcome for :class:`~bayesbrdf.inference.schedule.SurrogateSchedule`:
+    ``SETTLED`` when ``may_settle`` (the fit a pilot earlier succeeded) and the draws lie inside
+    the move's current surrogate's box. A fit that succeeds replaces the move's surrogate and
+    is stored in the ensemble's backend group (with ``step``), for inspection; a failed one
+    keeps the surrogate the move had.
     """
     column, floor = noise if noise is not None else (None, 0.0)
-    for sampler, move, backend in zip(samplers, transitions, backends, strict=True):
-        stored = _read_surrogate(backend, step) if backend is not None else None
-        if stored is not None:
-            move.surrogate = stored or None
-            continue
-        x = sampler.get_chain()[step - 3 * pilot // 4 : step]
-        lp = sampler.get_log_prob()[step - 3 * pilot // 4 : step]
-        move.surrogate = fit_surrogate(
-            x.reshape(-1, x.shape[-1]), lp.reshape(-1), noise_column=column, floor=floor
-        )
-        if backend is not None:
-            with backend.open("a") as f:
-                g = f[backend.name]
-                g.attrs["surrogate_step"] = step
-                g.attrs["surrogate_fitted"] = int(move.surrogate is not None)
-                if move.surrogate is not None:
-                    for key, value in move.surrogate.to_arrays().items():
-                        g.attrs[f"surrogate_{key}"] = value
-
-
-def _read_surrogate(backend, step: int) -> "QuadraticSurrogate | bool | None":
-    """The surrogate stored for ``step``; False when that fit had none; None if not stored."""
-    with backend.open("r") as f:
-        attrs = f[backend.name].attrs
-        if int(attrs.get("surrogate_step", -1)) != step:
-            return None
-        if not int(attrs["surrogate_fitted"]):
-            return False
-        meta = ("surrogate_fitted", "surrogate_step")
-        keys = [k for k in attrs if k.startswith("surrogate_") and k not in meta]
-        arrays = {k.removeprefix("surrogate_"): attrs[k] for k in keys}
-        return QuadraticSurrogate.from_arrays(arrays)
+    x = sampler.get_chain()[step - 3 * pilot // 4 : step].reshape(-1, sampler.ndim)
+    lp = sampler.get_log_prob()[step - 3 * pilot // 4 : step].reshape(-1)
+    fitted = fit_surrogate(x, lp, noise_column=column, floor=floor)
+    if fitted is None:
+        return FAILED
+    settled = may_settle and move.surrogate.share_inside(x) >= SETTLED_SHARE
+    move.surrogate = fitted
+    if backend is not None:
+        with backend.open("a") as f:
+            g = f[backend.name]
+            g.attrs["surrogate_step"] = step
+            for key, value in fitted.to_arrays().items():
+                g.attrs[f"surrogate_{key}"] = value
+    return SETTLED if settled else FITTED
 
 
 def _surrogate_info(move, chains: np.ndarray, lp: np.ndarray) -> dict:
@@ -631,8 +602,9 @@ def sample_ensembles(
         before it gets here (:func:`bayesbrdf.fitting.resolve_moves`).
     pilot : int, default :data:`DEFAULT_PILOT`
         ``moves="surrogate"``: plain steps before each ensemble's surrogate is fitted to the
-        last three quarters of them. The surrogate is fitted once more at step ``2 pilot``, to
-        the transitions since (:func:`_fit_steps`); everything before is burn-in.
+        last three quarters of them. It is fitted again every ``pilot`` steps until two fits
+        in a row have succeeded (:mod:`bayesbrdf.inference.schedule`); everything before the
+        last fit is burn-in.
     noise : (int, float), optional
         ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
         surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
@@ -721,12 +693,21 @@ def sample_ensembles(
 
     ensemble = np.repeat(np.arange(k_ens), n_walk)
     thresholds = {"min_ess": min_ess, "max_nested_rhat": max_nested_rhat}
-    min_burn = max(_fit_steps(pilot)) if surrogate else 0
     done = min(s.iteration for s in samplers)
-    fit_steps = _fit_steps(pilot) if surrogate else ()
-    if any(t <= done for t in fit_steps):
-        last = max(t for t in fit_steps if t <= done)
-        _install_surrogates(samplers, transitions, backends, last, pilot, noise)
+    schedule = SurrogateSchedule(pilot, k_ens) if surrogate else None
+
+    def fit(k: int, step: int) -> str:
+        assert schedule is not None
+        return _fit_surrogate(
+            samplers[k], transitions[k], backends[k], step, pilot, noise, schedule.may_settle(k)
+        )
+
+    if schedule is not None:  # a resumed run: the fits of the steps it has already made
+        schedule.replay(done, fit)
+
+    def min_burn() -> int:
+        return schedule.min_burn if schedule is not None else 0
+
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -735,14 +716,15 @@ def sample_ensembles(
     # A resumed run is checked where it stands only at a check point, as the original run was.
     at_check_point = done > 0 and (done % chunk == 0 or done >= max_steps)
     check = (
-        _check(samplers, names, ensemble, min_burn=min_burn, **thresholds)
+        _check(samplers, names, ensemble, min_burn=min_burn(), **thresholds)
         if at_check_point
         else None
     )
     try:
         while done < max_steps and not (check is not None and check.converged):
             target = min(max_steps, (done // chunk + 1) * chunk)
-            target = min([target, *(t for t in fit_steps if t > done)])
+            next_fit = schedule.next_fit(done) if schedule is not None else None
+            target = min(target, next_fit) if next_fit is not None else target
             jobs = {
                 k: functools.partial(
                     sampler.run_mcmc,
@@ -763,11 +745,11 @@ def sample_ensembles(
             if bar is not None:
                 bar.update(target - done)
             done = target
-            if done in fit_steps:
-                _install_surrogates(samplers, transitions, backends, done, pilot, noise)
+            for k in schedule.due(done) if schedule is not None else ():
+                schedule.record(k, done, fit(k, done))
             if done % chunk and done < max_steps:
                 continue  # a surrogate fit, not a check point
-            check = _check(samplers, names, ensemble, min_burn=min_burn, **thresholds)
+            check = _check(samplers, names, ensemble, min_burn=min_burn(), **thresholds)
             if bar is None and report is not None:
                 diag = check.diagnostics
                 report(
@@ -798,7 +780,10 @@ def sample_ensembles(
         ]
         settings["pilot"] = int(pilot)
         settings["surrogates"] = [
-            _surrogate_info(m, check.chains[ensemble == k], check.lp[ensemble == k])
+            {
+                **_surrogate_info(m, check.chains[ensemble == k], check.lp[ensemble == k]),
+                "fits": [[step, outcome] for step, outcome in schedule.fits[k]],
+            }
             for k, m in enumerate(transitions)
         ]
     return SamplingResult(

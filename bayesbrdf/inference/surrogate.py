@@ -98,6 +98,11 @@ class QuadraticSurrogate:
             value += self.extra[0] * s + self.extra[1] * np.log(v) + self.extra[2] * e2s
         return np.where(inside, value, -np.inf)
 
+    def share_inside(self, z: np.ndarray) -> float:
+        """The share of the rows of ``z`` (n, P) inside the box where the surrogate is finite."""
+        z = np.asarray(z, dtype=float)
+        return float(np.mean(np.all((z >= self.low) & (z <= self.high), axis=1)))
+
     def _quadratic_columns(self, n_dim: int) -> list[int]:
         return [i for i in range(n_dim) if i != self.noise_column]
 

@@ -402,8 +402,8 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
     )
     with h5py.File(path, "r") as f:
         assert f.attrs["moves"] == "surrogate"
-        assert f["ensemble_0"].attrs["surrogate_fitted"] == 1
         assert f["ensemble_0"].attrs["surrogate_step"] == 60  # refitted at 2 x pilot
+        assert "surrogate_quad" in f["ensemble_0"].attrs
     assert first.n_steps == 70
     resumed = sample_ensembles(
         gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True, **settings
@@ -429,6 +429,48 @@ def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
     )  # fmt: skip
     assert r.n_steps == 60
     assert [s["fitted"] for s in r.to_dict()["surrogates"]] == [False, False]
+
+
+SD_STEEP = 0.01
+
+
+def steep(z: np.ndarray) -> np.ndarray:
+    """An isotropic Gaussian (mean 0.5, sd 0.01) in 3 dimensions."""
+    return -0.5 * np.sum(((z - 0.5) / SD_STEEP) ** 2, axis=1)
+
+
+def _far_starts(k=2, w=8, offset=40.0, seed=3):
+    """Walkers in a ball of 0.3 sd, ``offset`` sd from the mode: ~2400 nats below it."""
+    rng = np.random.default_rng(seed)
+    return 0.5 + offset * SD_STEEP + 0.3 * SD_STEEP * rng.normal(size=(k, w, 3))
+
+
+def test_surrogates_are_refitted_until_the_walkers_have_climbed_to_the_bulk(tmp_path):
+    """Pilots on the climb fail to fit or do not settle (synthetic:plastic's case); a later fit
+    settles, burn-in ends after it, and the draws are the target's (the kernel stays exact)."""
+    settings = dict(seed=3, chunk=100, min_ess=1e9, moves="surrogate", pilot=30)
+    r = sample_ensembles(steep, _far_starts(), max_steps=800, **settings)
+    info = r.to_dict()["surrogates"]
+    last_fit = 0
+    for s in info:
+        outcomes = [o for _, o in s["fits"]]
+        assert outcomes[0] == "failed"  # the first pilot is all climb
+        assert outcomes[-1] == "settled" and "settled" not in outcomes[:-1]
+        assert [step for step, _ in s["fits"]] == list(range(30, 30 * len(outcomes) + 1, 30))
+        assert s["transition_acceptance"] > 0.9  # fitted in the bulk: near-independent draws
+        last_fit = max(last_fit, s["fits"][-1][0])
+    assert last_fit > 60 and r.burn >= last_fit  # more than the two fits of a walk-in start
+    x = r.chains.reshape(-1, 3)
+    ess = min(p["ess_bulk"] for p in r.diagnostics["parameters"].values())
+    np.testing.assert_allclose(x.mean(axis=0), 0.5, atol=5 * SD_STEEP / math.sqrt(ess))
+    np.testing.assert_allclose(x.std(axis=0), SD_STEEP, rtol=0.15)
+    # Stopped in the middle of the refits and resumed: the same transitions.
+    path = tmp_path / "run.h5"
+    sample_ensembles(steep, _far_starts(), max_steps=50, backend=path, **settings)
+    resumed = sample_ensembles(
+        steep, _far_starts(), max_steps=800, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, r.chains)
 
 
 def test_bad_move_settings():

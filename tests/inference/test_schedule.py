@@ -1,0 +1,57 @@
+"""The surrogate fit schedule (bayesbrdf.inference.schedule) against its rules."""
+
+import pytest
+
+from bayesbrdf.inference.schedule import FAILED, FITTED, MAX_FITS, SETTLED, SurrogateSchedule
+
+
+def _run(outcomes: dict[int, list[str]], pilot: int = 10, n: int = 2, until: int = 1000):
+    """Drive a schedule with the fit outcomes per ensemble, in order (then FAILED)."""
+    schedule = SurrogateSchedule(pilot, n)
+    left = {k: list(v) for k, v in outcomes.items()}
+    schedule.replay(until, lambda k, step: left[k].pop(0) if left[k] else FAILED)
+    return schedule
+
+
+def test_a_settled_second_fit_ends_the_adaptation_at_two_pilots():
+    s = _run({0: [FITTED, SETTLED], 1: [FITTED, SETTLED]})
+    assert s.fits == [[(10, FITTED), (20, SETTLED)], [(10, FITTED), (20, SETTLED)]]
+    assert s.min_burn == 20 and s.next_fit(20) is None and s.due(30) == []
+
+
+def test_fits_go_on_until_one_settles_and_burn_in_follows_the_last_change():
+    s = _run({0: [FAILED, FITTED, FITTED, FAILED, FITTED, SETTLED], 1: [FITTED, SETTLED]})
+    assert [o for _, o in s.fits[0]] == [FAILED, FITTED, FITTED, FAILED, FITTED, SETTLED]
+    assert [step for step, _ in s.fits[0]] == [10, 20, 30, 40, 50, 60]
+    assert s.min_burn == 60 and s.next_fit(60) is None
+
+
+def test_only_a_fit_after_a_successful_one_may_settle():
+    s = SurrogateSchedule(10, 1)
+    assert not s.may_settle(0)
+    s.record(0, 10, FAILED)
+    assert not s.may_settle(0)
+    s.record(0, 20, FITTED)
+    assert s.may_settle(0)
+    with pytest.raises(ValueError, match="unknown fit outcome"):
+        s.record(0, 30, "maybe")
+
+
+def test_an_ensemble_that_never_settles_stops_after_max_fits():
+    s = _run({0: [FAILED] * 3 + [FITTED] * 100, 1: [FITTED, SETTLED]})
+    assert len(s.fits[0]) == MAX_FITS and s.fits[0][-1] == (10 * MAX_FITS, FITTED)
+    assert s.min_burn == 10 * MAX_FITS
+    never = _run({0: [FAILED] * 100, 1: [FITTED, SETTLED]})
+    assert never.min_burn == 20  # its kernel never changed; the other one's did at 20
+
+
+def test_fits_fall_on_multiples_of_pilot_only():
+    s = SurrogateSchedule(25, 3)
+    assert s.due(0) == [] and s.due(30) == [] and s.due(50) == [0, 1, 2]
+    assert s.next_fit(0) == 25 and s.next_fit(25) == 50 and s.next_fit(49) == 50
+
+
+@pytest.mark.parametrize("until", [9, 10, 35])
+def test_replay_makes_exactly_the_fits_up_to_its_step(until):
+    s = _run({0: [], 1: []}, until=until)
+    assert [step for step, _ in s.fits[0]] == list(range(10, until + 1, 10))
