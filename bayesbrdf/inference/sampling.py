@@ -79,8 +79,14 @@ from bayesbrdf.inference.moves import (
     TRANSITION_WEIGHT,
     emcee_moves,
 )
-from bayesbrdf.inference.schedule import FAILED, FITTED, SETTLED, SETTLED_SHARE, SurrogateSchedule
-from bayesbrdf.inference.surrogate import fit_surrogate
+from bayesbrdf.inference.schedule import (
+    FAILED,
+    FITTED,
+    SETTLED,
+    SETTLED_SHARE,
+    SurrogateSchedule,
+)
+from bayesbrdf.inference.surrogate import QuadraticSurrogate, fit_surrogate
 
 __all__ = [
     "BACKEND_MARKER",
@@ -469,30 +475,36 @@ def _backend_attrs(path: Path) -> dict:
     return attrs
 
 
-def _fit_surrogate(sampler, move, backend, step: int, pilot: int, noise, may_settle: bool) -> str:
+def _fit_surrogate(
+    sampler, step: int, pilot: int, noise, previous: QuadraticSurrogate | None
+) -> tuple[str, QuadraticSurrogate | None]:
     """Fit one ensemble's surrogate to its last ``3 pilot / 4`` steps before ``step``.
 
-    Returns the outcome for :class:`~bayesbrdf.inference.schedule.SurrogateSchedule`:
-    ``SETTLED`` when ``may_settle`` (the fit a pilot earlier succeeded) and the draws lie inside
-    the move's current surrogate's box. A fit that succeeds replaces the move's surrogate and
-    is stored in the ensemble's backend group (with ``step``), for inspection; a failed one
-    keeps the surrogate the move had.
+    Returns the outcome for :class:`~bayesbrdf.inference.schedule.SurrogateSchedule` and the
+    fit (None when it failed). It is ``SETTLED`` when ``previous`` (the fit a pilot earlier,
+    or None) holds :data:`~bayesbrdf.inference.schedule.SETTLED_SHARE` of the draws in its box.
     """
     column, floor = noise if noise is not None else (None, 0.0)
     x = sampler.get_chain()[step - 3 * pilot // 4 : step].reshape(-1, sampler.ndim)
     lp = sampler.get_log_prob()[step - 3 * pilot // 4 : step].reshape(-1)
     fitted = fit_surrogate(x, lp, noise_column=column, floor=floor)
     if fitted is None:
-        return FAILED
-    settled = may_settle and move.surrogate.share_inside(x) >= SETTLED_SHARE
-    move.surrogate = fitted
-    if backend is not None:
-        with backend.open("a") as f:
-            g = f[backend.name]
-            g.attrs["surrogate_step"] = step
-            for key, value in fitted.to_arrays().items():
+        return FAILED, None
+    settled = previous is not None and previous.share_inside(x) >= SETTLED_SHARE
+    return (SETTLED if settled else FITTED), fitted
+
+
+def _store_surrogate(backend, step: int, surrogate: QuadraticSurrogate | None) -> None:
+    """Record in the ensemble's backend group the surrogate it samples with from ``step``."""
+    if backend is None:
+        return
+    with backend.open("a") as f:
+        g = f[backend.name]
+        g.attrs["surrogate_step"] = step
+        g.attrs["surrogate_fitted"] = int(surrogate is not None)
+        if surrogate is not None:
+            for key, value in surrogate.to_arrays().items():
                 g.attrs[f"surrogate_{key}"] = value
-    return SETTLED if settled else FITTED
 
 
 def _surrogate_info(move, chains: np.ndarray, lp: np.ndarray) -> dict:
@@ -696,11 +708,19 @@ def sample_ensembles(
     done = min(s.iteration for s in samplers)
     schedule = SurrogateSchedule(pilot, k_ens) if surrogate else None
 
+    last_fit: list[QuadraticSurrogate | None] = [None] * k_ens
+
     def fit(k: int, step: int) -> str:
+        """Ensemble k's fit at ``step``; its move samples with it if the schedule uses it."""
         assert schedule is not None
-        return _fit_surrogate(
-            samplers[k], transitions[k], backends[k], step, pilot, noise, schedule.may_settle(k)
-        )
+        previous = last_fit[k] if schedule.may_settle(k) else None
+        outcome, last_fit[k] = _fit_surrogate(samplers[k], step, pilot, noise, previous)
+        schedule.record(k, step, outcome)
+        used = last_fit[k] if schedule.uses(k) else None
+        if used is not transitions[k].surrogate:
+            transitions[k].surrogate = used
+            _store_surrogate(backends[k], step, used)
+        return outcome
 
     if schedule is not None:  # a resumed run: the fits of the steps it has already made
         schedule.replay(done, fit)
@@ -746,7 +766,7 @@ def sample_ensembles(
                 bar.update(target - done)
             done = target
             for k in schedule.due(done) if schedule is not None else ():
-                schedule.record(k, done, fit(k, done))
+                fit(k, done)
             if done % chunk and done < max_steps:
                 continue  # a surrogate fit, not a check point
             check = _check(samplers, names, ensemble, min_burn=min_burn(), **thresholds)

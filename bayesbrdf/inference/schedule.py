@@ -1,31 +1,34 @@
-"""When each ensemble fits its surrogate, and when its kernel is final (DESIGN §6).
+"""When each ensemble fits its surrogate, which fit it uses, and when that is final (DESIGN §6).
 
 The surrogate of :mod:`bayesbrdf.inference.surrogate` is fitted to one ensemble's draws of the
-last ``3 pilot / 4`` steps, at multiples of ``pilot``. A fit can fail: when the walkers are
-still climbing towards the bulk of the posterior, their log posterior spans far more than the
-fit's window (:data:`~bayesbrdf.inference.surrogate.FIT_WINDOW`), too few draws are left, and
-there is no surrogate. On ``synthetic:plastic`` the Laplace starts (made without the dominance
-term) sit 1700 nats below the bulk of the posterior; the walkers climb for 500-800 steps, and
-with fits only at steps 100 and 200 no ensemble ever had a surrogate: the run made plain
-DE + stretch steps to the end and stopped unconverged at 6000.
+last ``3 pilot / 4`` steps, at multiples of ``pilot``. Proposals of a surrogate transition stay
+inside the surrogate's box (the pilot draws' range, widened), so a surrogate fitted while the
+walkers are still moving towards the bulk of the posterior holds them back: only the plain
+steps can leave its box. And a fit can fail: when the walkers are climbing, their log
+posterior spans more than the fit's window
+(:data:`~bayesbrdf.inference.surrogate.FIT_WINDOW`) and too few draws are left.
 
-So an ensemble keeps fitting, at every multiple of ``pilot``, until a fit *settles*: it
-succeeds, the fit a pilot earlier succeeded too, and at least :data:`SETTLED_SHARE` of the
-draws it is fitted to lie inside the box of that earlier surrogate (the region where it is
-finite, :mod:`bayesbrdf.inference.surrogate`): the walkers have stopped leaving the region
-they were in a pilot ago. Two fits in a row are not enough: at the end of a climb both can
-succeed on draws still moving, and the box of the second then misses the bulk, where every
-transition is refused (measured on a Gaussian whose walkers start 40 sd away: 5 % of the
-transitions accepted after two fits in a row during the climb, 100 % after a settled fit).
-A failed fit keeps the surrogate the ensemble had; an ensemble stops after :data:`MAX_FITS`
-fits, settled or not. When the walkers start in the bulk, the second fit (at ``2 pilot``, to
-the first surrogate's transitions, which cannot leave its box) settles: fits at ``pilot`` and
-``2 pilot`` only, as before this schedule.
+So an ensemble fits at every multiple of ``pilot`` until a fit *settles*: it succeeds, the fit
+a pilot earlier succeeded too, and at least :data:`SETTLED_SHARE` of the draws it is fitted to
+lie inside the box of that earlier fit (the walkers have stopped leaving the region they were
+in a pilot ago). A settled fit is used for the rest of the run. Before one settles, the
+ensemble uses its first fit (at ``pilot``) while its walkers stay in that fit's box, and plain
+steps otherwise: a fit that fails or does not settle leaves the ensemble with plain steps,
+which climb fastest. An ensemble stops fitting after :data:`MAX_FITS` fits. When the walkers
+start in the bulk, the fit at ``2 pilot`` (to the first surrogate's transitions) settles: fits
+at ``pilot`` and ``2 pilot``, both used.
+
+Measured on a Gaussian in 3 dimensions (sd 0.01) whose walkers start 40 sd from the mode
+(2 ensembles of 8 walkers, pilot 30, seeds 3-5): with fits at ``pilot`` and ``2 pilot`` only
+(the rule before this module), 4 of the 6 ensembles never had a surrogate; with this schedule
+every ensemble settles within five fits (by step 150) and accepts all of its transitions. On
+``synthetic:metal-diffraction`` 98.9-100 % of the draws of the fit at ``2 pilot`` lie in the
+first fit's box, so the threshold of 90 % leaves such runs as they were.
 
 Each fit depends on the chain so far, so the kernel is adapted; the adaptation is finite (at
 most :data:`MAX_FITS` fits, at fixed steps), every kernel leaves the posterior invariant, and
-the draws up to the last change of any ensemble's surrogate are burn-in
-(:attr:`SurrogateSchedule.min_burn`). The chain after it is a homogeneous Markov chain with
+the draws up to the last change of any ensemble's kernel are burn-in
+(:attr:`SurrogateSchedule.min_burn`). After it the chain is a homogeneous Markov chain with
 the posterior as its invariant distribution.
 
 A resumed run rebuilds the schedule by replaying the fits on the stored chain
@@ -40,15 +43,15 @@ __all__ = ["FAILED", "FITTED", "MAX_FITS", "SETTLED", "SETTLED_SHARE", "Surrogat
 
 #: Outcomes of a fit: no surrogate; a surrogate; a surrogate that ends the adaptation.
 FAILED, FITTED, SETTLED = "failed", "fitted", "settled"
-#: Share of a fit's draws inside the previous surrogate's box for the fit to settle.
-SETTLED_SHARE = 0.99
+#: Share of a fit's draws inside the previous fit's box for the fit to settle.
+SETTLED_SHARE = 0.9
 #: Fits an ensemble makes at most (steps ``pilot`` to ``MAX_FITS · pilot``).
 MAX_FITS = 20
 
 
 @dataclass
 class SurrogateSchedule:
-    """Which ensembles fit a surrogate at which step, and where burn-in must end.
+    """Which ensembles fit a surrogate at which step, which fits they use, and the burn-in.
 
     Parameters
     ----------
@@ -62,6 +65,13 @@ class SurrogateSchedule:
     fits : list of list of (int, str)
         Per ensemble, the ``(step, outcome)`` of every fit made (:data:`FAILED`,
         :data:`FITTED` or :data:`SETTLED`).
+
+    Examples
+    --------
+    >>> s = SurrogateSchedule(100, 1)
+    >>> s.record(0, 100, FAILED); s.record(0, 200, FITTED); s.record(0, 300, SETTLED)
+    >>> [s.uses(0, i) for i in range(3)], s.min_burn, s.next_fit(300)
+    ([False, False, True], 300, None)
     """
 
     pilot: int
@@ -79,6 +89,12 @@ class SurrogateSchedule:
     def may_settle(self, k: int) -> bool:
         """Whether ensemble ``k``'s next fit may settle: its last one (a pilot ago) succeeded."""
         return bool(self.fits[k]) and self.fits[k][-1][1] != FAILED
+
+    def uses(self, k: int, i: int = -1) -> bool:
+        """Whether ensemble ``k`` samples with its ``i``-th fit (the first, or a settled one)."""
+        made = self.fits[k]
+        i = i % len(made)
+        return made[i][1] == SETTLED or (i == 0 and made[i][1] == FITTED)
 
     def due(self, step: int) -> list[int]:
         """The ensembles that fit a surrogate at ``step``."""
@@ -100,13 +116,23 @@ class SurrogateSchedule:
 
     @property
     def min_burn(self) -> int:
-        """The last step at which any ensemble's surrogate changed (0 if none did)."""
-        return max((s for made in self.fits for s, o in made if o != FAILED), default=0)
+        """The last step at which an ensemble's kernel changed (0 if none did).
 
-    def replay(self, done: int, fit: Callable[[int, int], str]) -> None:
-        """Make the fits of steps up to ``done`` again: ``fit(k, step)`` gives each outcome."""
+        A kernel changes at a fit it uses, and at the first fit it does not use after one it
+        did (back to plain steps).
+        """
+        changed = [
+            step
+            for k, made in enumerate(self.fits)
+            for i, (step, _) in enumerate(made)
+            if self.uses(k, i) or (i > 0 and self.uses(k, i - 1))
+        ]
+        return max(changed, default=0)
+
+    def replay(self, done: int, fit: Callable[[int, int], object]) -> None:
+        """Make the fits of steps up to ``done`` again; ``fit(k, step)`` records each one."""
         step = self.pilot
         while step <= done:
             for k in self.due(step):
-                self.record(k, step, fit(k, step))
+                fit(k, step)
             step += self.pilot

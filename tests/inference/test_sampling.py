@@ -402,8 +402,14 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
     )
     with h5py.File(path, "r") as f:
         assert f.attrs["moves"] == "surrogate"
-        assert f["ensemble_0"].attrs["surrogate_step"] == 60  # refitted at 2 x pilot
-        assert "surrogate_quad" in f["ensemble_0"].attrs
+        for k, info in enumerate(first.to_dict()["surrogates"]):
+            # the backend records the kernel the ensemble samples with, and since when
+            steps, outcomes = zip(*info["fits"], strict=True)
+            uses = [o == "settled" or (i == 0 and o == "fitted") for i, o in enumerate(outcomes)]
+            changes = [i for i in range(len(uses)) if uses[i] or (i > 0 and uses[i - 1])]
+            attrs = f[f"ensemble_{k}"].attrs
+            assert changes and attrs["surrogate_step"] == steps[changes[-1]]
+            assert attrs["surrogate_fitted"] == int(info["fitted"]) == int(uses[changes[-1]])
     assert first.n_steps == 70
     resumed = sample_ensembles(
         gaussian_and_scale, starts, max_steps=150, chunk=40, backend=path, resume=True, **settings
@@ -456,6 +462,7 @@ def test_surrogates_are_refitted_until_the_walkers_have_climbed_to_the_bulk(tmp_
         outcomes = [o for _, o in s["fits"]]
         assert outcomes[0] == "failed"  # the first pilot is all climb
         assert outcomes[-1] == "settled" and "settled" not in outcomes[:-1]
+        assert len(outcomes) < 10  # settled long before MAX_FITS
         assert [step for step, _ in s["fits"]] == list(range(30, 30 * len(outcomes) + 1, 30))
         assert s["transition_acceptance"] > 0.9  # fitted in the bulk: near-independent draws
         last_fit = max(last_fit, s["fits"][-1][0])

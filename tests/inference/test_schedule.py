@@ -9,7 +9,11 @@ def _run(outcomes: dict[int, list[str]], pilot: int = 10, n: int = 2, until: int
     """Drive a schedule with the fit outcomes per ensemble, in order (then FAILED)."""
     schedule = SurrogateSchedule(pilot, n)
     left = {k: list(v) for k, v in outcomes.items()}
-    schedule.replay(until, lambda k, step: left[k].pop(0) if left[k] else FAILED)
+
+    def fit(k, step):
+        schedule.record(k, step, left[k].pop(0) if left[k] else FAILED)
+
+    schedule.replay(until, fit)
     return schedule
 
 
@@ -23,7 +27,18 @@ def test_fits_go_on_until_one_settles_and_burn_in_follows_the_last_change():
     s = _run({0: [FAILED, FITTED, FITTED, FAILED, FITTED, SETTLED], 1: [FITTED, SETTLED]})
     assert [o for _, o in s.fits[0]] == [FAILED, FITTED, FITTED, FAILED, FITTED, SETTLED]
     assert [step for step, _ in s.fits[0]] == [10, 20, 30, 40, 50, 60]
+    assert [s.uses(0, i) for i in range(6)] == [False] * 5 + [True]  # only the settled one
     assert s.min_burn == 60 and s.next_fit(60) is None
+
+
+def test_the_first_fit_is_used_until_a_later_one_does_not_settle():
+    s = _run({0: [FITTED, FITTED, FITTED, SETTLED], 1: [FAILED, FAILED, FITTED, SETTLED]})
+    assert [s.uses(0, i) for i in range(4)] == [True, False, False, True]
+    assert [s.uses(1, i) for i in range(4)] == [False, False, False, True]
+    # ensemble 0 changed at 10 (first fit), 20 (back to plain steps) and 40 (settled)
+    assert s.min_burn == 40
+    early = _run({0: [FITTED, FITTED], 1: [FITTED, SETTLED]}, until=20)
+    assert early.min_burn == 20 and early.adapting(0) and not early.adapting(1)
 
 
 def test_only_a_fit_after_a_successful_one_may_settle():
@@ -40,9 +55,9 @@ def test_only_a_fit_after_a_successful_one_may_settle():
 def test_an_ensemble_that_never_settles_stops_after_max_fits():
     s = _run({0: [FAILED] * 3 + [FITTED] * 100, 1: [FITTED, SETTLED]})
     assert len(s.fits[0]) == MAX_FITS and s.fits[0][-1] == (10 * MAX_FITS, FITTED)
-    assert s.min_burn == 10 * MAX_FITS
+    assert not any(s.uses(0, i) for i in range(MAX_FITS))
     never = _run({0: [FAILED] * 100, 1: [FITTED, SETTLED]})
-    assert never.min_burn == 20  # its kernel never changed; the other one's did at 20
+    assert s.min_burn == never.min_burn == 20  # ensemble 0's kernel never changed
 
 
 def test_fits_fall_on_multiples_of_pilot_only():
