@@ -620,8 +620,11 @@ def fit_table(
 
     from bayesbrdf.inference.start import MapResult, ensemble_starts, find_map
 
-    # The MAP and the Laplace starts use the likelihood alone: with thousands of cells the
-    # dominance term barely moves the mode, and leaving it out halves the cost of the search.
+    # The MAP search uses the likelihood alone (leaving the dominance term out halves its
+    # cost); the optimum is then polished on the whole posterior, where the Laplace starts are
+    # made. The dominance term can be steep where the likelihood is flat: on synthetic:plastic
+    # (a weak lobe) starts made without it lay 1700 nats below the posterior's bulk, and the
+    # walkers climbed for 500-800 steps before a surrogate could be fitted.
     post_map = replace_dominance(post, None)
     rng = np.random.default_rng(np.random.SeedSequence([options.seed, 1]))
     bounds = priors.sampler_bounds()
@@ -667,10 +670,12 @@ def fit_table(
                 n_starts=n_starts,
                 blocks=_channel_blocks(names) if free else (),
             )
+        if dominance is not None:
+            with stage(progress, "MAP", "polished with the dominance term"):
+                best = find_map(post, best.z[None], bounds=bounds, n_starts=1)
         walker_starts = ensemble_starts(
-            post_map, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds,
-            rng=rng,
-        )  # fmt: skip
+            post, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds, rng=rng
+        )
     map_s = time.perf_counter() - t_map
     sampling_stage = stage(
         progress,
