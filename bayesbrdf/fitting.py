@@ -18,7 +18,7 @@ import numpy as np
 
 from bayesbrdf.core.errors import BadInput
 from bayesbrdf.core.table import CHANNELS, N_THETA_D, N_THETA_H, BRDFTable
-from bayesbrdf.core.versions import package_versions
+from bayesbrdf.core.versions import git_commit, package_versions
 from bayesbrdf.dettest.derivatives import (
     DetTest,
     auto_includes_diffraction,
@@ -846,7 +846,8 @@ def _assemble(
         "seed": options.seed,
         "versions": package_versions(
             ("numpy", "scipy", "emcee", "arviz-base", "arviz-stats", "numba", "xarray")
-        ),
+        )
+        | {"commit": git_commit(short=True)},
         "timings": {"map_s": map_s, "sampling_s": result.wall_s, "wall_s": wall},
         "map": dict(zip(names, map(float, map_x), strict=True)),
         "dettest": det.to_json(),

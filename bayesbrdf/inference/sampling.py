@@ -11,9 +11,9 @@ How a run goes:
    affine-invariant stretch move (``StretchMove``, weight 0.2: robust, and it keeps walkers
    moving when DE's difference vectors are poorly scaled). With ``moves="surrogate"`` the
    ensembles make ``pilot`` such steps, then fit a surrogate of the log posterior to them
-   (again every ``pilot`` steps until two fits in a row succeed,
-   :mod:`bayesbrdf.inference.schedule`), and 80 % of the later steps are exact surrogate
-   transitions (:mod:`bayesbrdf.inference.moves`); burn-in ends after the last fit.
+   (again every ``pilot`` steps until a fit settles, :mod:`bayesbrdf.inference.schedule`),
+   and 80 % of the later steps are exact surrogate transitions
+   (:mod:`bayesbrdf.inference.moves`); burn-in ends after the last change of a kernel.
 3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
    steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
    into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
@@ -614,9 +614,9 @@ def sample_ensembles(
         before it gets here (:func:`bayesbrdf.fitting.resolve_moves`).
     pilot : int, default :data:`DEFAULT_PILOT`
         ``moves="surrogate"``: plain steps before each ensemble's surrogate is fitted to the
-        last three quarters of them. It is fitted again every ``pilot`` steps until two fits
-        in a row have succeeded (:mod:`bayesbrdf.inference.schedule`); everything before the
-        last fit is burn-in.
+        last three quarters of them. It is fitted again every ``pilot`` steps until a fit
+        settles (:mod:`bayesbrdf.inference.schedule`); everything before the last change of
+        a kernel is burn-in.
     noise : (int, float), optional
         ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
         surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
