@@ -256,8 +256,11 @@ def test_an_interrupted_fit_says_where_its_chains_are_and_resumes(tmp_path):
     import sys
 
     h5 = tmp_path / "chains.h5"
+    # DE + stretch: 560 steps to converge (19 s), where the surrogate needs 140 (10 s), so a
+    # loaded machine cannot let the run finish before the signal lands
     argv = [sys.executable, "-m", "bayesbrdf", "fit", "synthetic:metal-no-diffraction", *CHEAP,
-            "--backend", str(h5), "--out", str(tmp_path / "r.nc")]  # fmt: skip
+            "--moves", "de-stretch", "--backend", str(h5),
+            "--out", str(tmp_path / "r.nc")]  # fmt: skip
     proc = subprocess.Popen([*argv, "--max-steps", "100000"], stderr=subprocess.PIPE, text=True)
     lines = []
     for line in proc.stderr:  # a line per convergence check: a chunk is stored
