@@ -700,6 +700,7 @@ def fit_table(
             moves=options.moves,
             pilot=DEFAULT_PILOT,
             noise=_noise_hint(priors, data),
+            bounds=bounds,
             fingerprint=fingerprint,
             start_record={
                 "map_z": best.z,

@@ -476,7 +476,7 @@ def _backend_attrs(path: Path) -> dict:
 
 
 def _fit_surrogate(
-    sampler, step: int, pilot: int, noise, previous: QuadraticSurrogate | None
+    sampler, step: int, pilot: int, noise, bounds, previous: QuadraticSurrogate | None
 ) -> tuple[str, QuadraticSurrogate | None]:
     """Fit one ensemble's surrogate to its last ``3 pilot / 4`` steps before ``step``.
 
@@ -487,7 +487,7 @@ def _fit_surrogate(
     column, floor = noise if noise is not None else (None, 0.0)
     x = sampler.get_chain()[step - 3 * pilot // 4 : step].reshape(-1, sampler.ndim)
     lp = sampler.get_log_prob()[step - 3 * pilot // 4 : step].reshape(-1)
-    fitted = fit_surrogate(x, lp, noise_column=column, floor=floor)
+    fitted = fit_surrogate(x, lp, noise_column=column, floor=floor, bounds=bounds)
     if fitted is None:
         return FAILED, None
     settled = previous is not None and previous.share_inside(x) >= SETTLED_SHARE
@@ -577,6 +577,7 @@ def sample_ensembles(
     moves: str = "de-stretch",
     pilot: int = DEFAULT_PILOT,
     noise: tuple[int, float] | None = None,
+    bounds: np.ndarray | None = None,
     fingerprint: Mapping[str, str] | None = None,
     start_record: Mapping[str, np.ndarray] | None = None,
 ) -> SamplingResult:
@@ -621,6 +622,10 @@ def sample_ensembles(
         ``moves="surrogate"``: the column of ``log σ0`` and the variance floor of the
         surrogate's noise term (:mod:`bayesbrdf.inference.surrogate`); None for a plain
         quadratic.
+    bounds : numpy.ndarray, optional
+        ``moves="surrogate"``: (P, 2) the support of ``log_prob`` in its coordinates (may be
+        infinite); each surrogate's box is cut to it (:func:`~bayesbrdf.inference.surrogate.
+        fit_surrogate`).
     fingerprint : mapping of str to str, optional
         With ``backend``: what the chains are of (the source, the model, the priors, ...),
         stored in a new backend and required equal to resume one (:func:`check_resumable`).
@@ -714,7 +719,7 @@ def sample_ensembles(
         """Ensemble k's fit at ``step``; its move samples with it if the schedule uses it."""
         assert schedule is not None
         previous = last_fit[k] if schedule.may_settle(k) else None
-        outcome, last_fit[k] = _fit_surrogate(samplers[k], step, pilot, noise, previous)
+        outcome, last_fit[k] = _fit_surrogate(samplers[k], step, pilot, noise, bounds, previous)
         schedule.record(k, step, outcome)
         used = last_fit[k] if schedule.uses(k) else None
         if used is not transitions[k].surrogate:

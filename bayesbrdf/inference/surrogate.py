@@ -27,8 +27,12 @@ coefficients, and a short run with a low acceptance may not reach
 :data:`MIN_POINTS_PER_COEF` draws per coefficient), the plain quadratic in all coordinates is
 fitted instead: a worse surrogate costs acceptance, not correctness.
 
-Outside a box around the pilot draws (their range, widened by the range on each side) the
-surrogate is ``-inf``, so that proposals drawn from it stay where it was fitted.
+Outside a box around the pilot draws (their range, widened by the range on each side, and cut
+to the posterior's support when it is given) the surrogate is ``-inf``, so that proposals drawn
+from it stay where it was fitted and never leave the support. The cut matters where a
+posterior sits against a bound: on ``nbrdf:aluminium`` F0_R and F0_B lie 1-2 sd below 1, and
+a box reaching past 1 spent proposals where the posterior is ``-inf`` (transition acceptance
+0.15-0.18 with a surrogate error sd of 0.21-0.24 nats over the kept draws).
 """
 
 from dataclasses import dataclass
@@ -137,7 +141,12 @@ class QuadraticSurrogate:
 
 
 def fit_surrogate(
-    z: np.ndarray, lp: np.ndarray, *, noise_column: int | None = None, floor: float = 0.0
+    z: np.ndarray,
+    lp: np.ndarray,
+    *,
+    noise_column: int | None = None,
+    floor: float = 0.0,
+    bounds: np.ndarray | None = None,
 ) -> QuadraticSurrogate | None:
     """Fit the surrogate to pilot draws ``z`` (n, P) with log posterior ``lp`` (n,).
 
@@ -151,6 +160,8 @@ def fit_surrogate(
         Column of ``log σ0`` (module docstring); None for the plain quadratic.
     floor : float
         The variance floor ``v`` (> 0) that goes with ``noise_column``.
+    bounds : numpy.ndarray, optional
+        (P, 2) the support in sampling coordinates (may be infinite): the box is cut to it.
 
     Returns
     -------
@@ -198,6 +209,10 @@ def fit_surrogate(
     quad = np.stack([_form(coef[:n_basis], q), _form(coef[n_basis : 2 * n_basis], q)])
     extra = coef[2 * n_basis :] if col >= 0 else np.zeros(3)
     span = z.max(axis=0) - z.min(axis=0)
+    low, high = z.min(axis=0) - span, z.max(axis=0) + span
+    if bounds is not None:
+        low = np.maximum(low, np.asarray(bounds, dtype=float)[:, 0])
+        high = np.minimum(high, np.asarray(bounds, dtype=float)[:, 1])
     return QuadraticSurrogate(
         mean=mean,
         whiten=whiten,
@@ -205,8 +220,8 @@ def fit_surrogate(
         extra=np.asarray(extra, dtype=float),
         noise_column=col,
         floor=float(floor) if col >= 0 else 0.0,
-        low=z.min(axis=0) - span,
-        high=z.max(axis=0) + span,
+        low=low,
+        high=high,
         rms=rms,
         n_points=n,
     )

@@ -480,6 +480,37 @@ def test_surrogates_are_refitted_until_the_walkers_have_climbed_to_the_bulk(tmp_
     np.testing.assert_array_equal(resumed.chains, r.chains)
 
 
+def truncated(z: np.ndarray) -> np.ndarray:
+    """N(0.98, 0.02) cut at 1 (a Fresnel F0 against its bound) times N(0, 1)."""
+    lp = -0.5 * ((z[:, 0] - 0.98) / 0.02) ** 2 - 0.5 * z[:, 1] ** 2
+    return np.where(z[:, 0] <= 1.0, lp, -np.inf)
+
+
+def test_surrogate_boxes_cut_to_the_support_keep_proposals_inside_it():
+    from scipy import stats
+
+    rng = np.random.default_rng(0)
+    starts = np.column_stack([0.97 + 0.002 * rng.normal(size=64), 0.1 * rng.normal(size=64)])
+    settings = dict(seed=1, max_steps=1000, chunk=100, min_ess=1e9, moves="surrogate")
+    bounds = np.array([[-np.inf, 1.0], [-np.inf, np.inf]])
+    runs = {
+        cut: sample_ensembles(truncated, starts.reshape(4, 16, 2), bounds=b, **settings)
+        for cut, b in ((False, None), (True, bounds))
+    }
+    accept = {
+        cut: [s["transition_acceptance"] for s in r.to_dict()["surrogates"]]
+        for cut, r in runs.items()
+    }
+    # without the cut, the quadratic proposes F0 > 1 (16 % of the time here): rejected
+    assert min(accept[True]) > 0.95 and max(accept[False]) < 0.92
+    truth = stats.truncnorm(-np.inf, 1.0, loc=0.98, scale=0.02)
+    for r in runs.values():  # exact either way
+        x = r.chains.reshape(-1, 2)[:, 0]
+        ess = r.diagnostics["parameters"]["p0"]["ess_bulk"]
+        assert abs(x.mean() - truth.mean()) < 5 * truth.std() / math.sqrt(ess)
+        assert x.std() == pytest.approx(truth.std(), rel=0.1)
+
+
 def test_bad_move_settings():
     with pytest.raises(BadInput, match="unknown move set 'hmc'"):
         sample_ensembles(gaussian_and_scale, _starts3(), seed=0, max_steps=10, moves="hmc")

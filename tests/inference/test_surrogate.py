@@ -105,3 +105,15 @@ def test_too_few_draws_for_the_noise_form_fall_back_to_the_quadratic():
     enough = _points(60)
     enough[:, 2] = np.log(0.2) + 0.5 * RNG.normal(size=60)
     assert fit_surrogate(enough, noise_form(enough), noise_column=2, floor=0.04).noise_column == 2
+
+
+def test_the_box_is_cut_to_the_support():
+    z = _points(400)
+    free = fit_surrogate(z, quadratic(z))
+    bounds = np.array([[-np.inf, np.inf], [-1.2, np.inf], [0.0, 2.1]])
+    cut = fit_surrogate(z, quadratic(z), bounds=bounds)
+    np.testing.assert_array_equal(cut.low, np.maximum(free.low, bounds[:, 0]))
+    np.testing.assert_array_equal(cut.high, np.minimum(free.high, bounds[:, 1]))
+    assert cut.low[1] == -1.2 and cut.high[2] == 2.1  # the pilot's box reached past both
+    outside = MU + np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 0.2]])  # z1 < -1.2, z2 > 2.1
+    assert np.all(np.isneginf(cut(outside))) and np.all(np.isfinite(free(outside)))
