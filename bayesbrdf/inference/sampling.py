@@ -798,7 +798,7 @@ def sample_ensembles(
     assert check is not None
     acceptance = np.concatenate([s.acceptance_fraction for s in samplers])
     settings: dict[str, Any] = {"move_set": moves, "moves": [list(m) for m in MOVES]}
-    if surrogate:
+    if schedule is not None:
         plain = 1.0 - TRANSITION_WEIGHT
         settings["moves"] = [["SurrogateTransition", TRANSITION_WEIGHT]] + [
             [name, round(plain * weight, 6)] for name, weight in MOVES
