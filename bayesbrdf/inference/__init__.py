@@ -5,6 +5,7 @@
 - :mod:`~bayesbrdf.inference.sampling`: K emcee ensembles in chunks until converged.
 - :mod:`~bayesbrdf.inference.moves`: the emcee moves (DE + stretch; surrogate transitions).
 - :mod:`~bayesbrdf.inference.surrogate`: the pilot-fitted surrogate of the log posterior.
+- :mod:`~bayesbrdf.inference.schedule`: when each ensemble refits its surrogate, and uses it.
 - :mod:`~bayesbrdf.inference.results`: posterior DataTree, NetCDF files, summaries, LOO.
 
 Importing this package costs numpy only: emcee, arviz, xarray, h5py and tqdm are imported by
