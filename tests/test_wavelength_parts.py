@@ -14,13 +14,13 @@ from bayesbrdf.dettest.derivatives import AUTO_MIN_CELLS, AUTO_MIN_DELTA
 from bayesbrdf.physics.lobes import evaluate_components
 from bayesbrdf.physics.model import DEFAULT_WAVELENGTHS, ModelSpec
 from bayesbrdf.physics.spectral import band_centroids
+from bayesbrdf.residuals import diffraction_cells
 from bayesbrdf.wavelength import (
     DSE_FACTOR,
     HYPOTHESES,
     VERDICTS,
     compare_hypotheses,
     decide,
-    diffraction_cells,
     hypothesis_specs,
     knee_check,
     lobe_curves,
@@ -457,7 +457,7 @@ def test_lobe_curves_match_the_physics(spectral, hyp):
 
 
 def test_region_masks_partition_the_grid_in_their_order():
-    from bayesbrdf.wavelength import GRAZING_DEG, REGIONS, SPECULAR_PEAK_DEG, region_masks
+    from bayesbrdf.residuals import GRAZING_DEG, REGIONS, SPECULAR_PEAK_DEG, region_masks
 
     det = _fake_det(0.1, 1.2)
     reg = region_masks(det)
@@ -477,7 +477,7 @@ def test_region_masks_partition_the_grid_in_their_order():
 
 def test_residual_summary_finds_a_known_misfit():
     """Unit-normal residuals everywhere, plus 3 on channel R's diffraction cells only."""
-    from bayesbrdf.wavelength import region_masks, residual_summary
+    from bayesbrdf.residuals import region_masks, residual_summary
 
     det = _fake_det(0.1, 1.2)
     reg = region_masks(det)
@@ -522,7 +522,7 @@ def test_model_inadequate_gates_the_verdict():
 
 
 def test_smooth_misfit_separates_a_smooth_offset_from_white_noise():
-    from bayesbrdf.wavelength import smooth_misfit
+    from bayesbrdf.residuals import smooth_misfit
 
     rng = np.random.default_rng(8)
     th = np.linspace(0.0, 1.5, 90)[:, None, None]
@@ -554,7 +554,7 @@ def test_smooth_misfit_separates_a_smooth_offset_from_white_noise():
 
 def _residual_maps(offsets, mask):
     """ResidualMaps whose residual on ``mask`` is a constant per hypothesis."""
-    from bayesbrdf.wavelength import ResidualMap
+    from bayesbrdf.residuals import ResidualMap
 
     maps = {}
     for h, off in offsets.items():

@@ -88,14 +88,14 @@ def plot_residual_map(residual, *, fig=None, z_max: float = 4.0):
     """The best hypothesis's standardized residual over (θh, θd), with the regions outlined.
 
     One panel per channel: ``z = (y − m) / sqrt(E[σ0²] + s_noise²)`` (m the posterior-mean
-    model, :func:`bayesbrdf.wavelength.residual_map`) on a diverging ramp from ``-z_max`` to
+    model, :func:`bayesbrdf.residuals.residual_map`) on a diverging ramp from ``-z_max`` to
     ``z_max``, unobserved cells grey. Outlined: the channel's diffraction-shaped cells
     (black contour), the specular peak (θh below the dashed line) and the grazing region (θd
     right of the dotted line). Each title gives the rms of z per region.
 
     Parameters
     ----------
-    residual : bayesbrdf.wavelength.ResidualMap
+    residual : bayesbrdf.residuals.ResidualMap
         ``WavelengthResult.residual`` (or any of ``WavelengthResult.residuals``).
     fig : matplotlib.figure.Figure or matplotlib.figure.SubFigure, optional
         Draw into this figure; default a new one.
@@ -116,7 +116,7 @@ def plot_residual_map(residual, *, fig=None, z_max: float = 4.0):
     >>> result = bb.wavelength_test(table, "lambert+ggx")  # doctest: +SKIP
     >>> fig = plot_residual_map(result.residual)  # doctest: +SKIP
     """
-    from bayesbrdf.wavelength import GRAZING_DEG, SPECULAR_PEAK_DEG
+    from bayesbrdf.residuals import GRAZING_DEG, SPECULAR_PEAK_DEG
 
     fig = new_figure(fig, 16.0, 5.2)
     axes = fig.subplots(1, 3, squeeze=False)[0]

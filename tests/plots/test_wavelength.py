@@ -84,7 +84,7 @@ def test_tick_labels_of_a_short_span_do_not_overlap():
 def residual_map_data():
     from types import SimpleNamespace
 
-    from bayesbrdf.wavelength import ResidualMap, region_masks, residual_summary
+    from bayesbrdf.residuals import ResidualMap, region_masks, residual_summary
 
     th = 0.5 * np.pi * (np.arange(90) / 90.0) ** 2
     td = np.radians(np.arange(90) + 0.5)
@@ -107,7 +107,7 @@ def residual_map_data():
 
 def test_residual_map_has_a_panel_per_channel_with_the_regions():
     from bayesbrdf.plots.wavelength import plot_residual_map
-    from bayesbrdf.wavelength import GRAZING_DEG, SPECULAR_PEAK_DEG
+    from bayesbrdf.residuals import GRAZING_DEG, SPECULAR_PEAK_DEG
 
     d = residual_map_data()
     fig = plot_residual_map(d)
