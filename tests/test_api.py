@@ -115,6 +115,8 @@ def test_model_options_go_to_the_spec_and_fit_options_to_the_sampler(monkeypatch
         "bayesbrdf.physics.model",
         "bayesbrdf.core.data",
         "bayesbrdf.core.versions",
+        "bayesbrdf.inference.schedule",
+        "bayesbrdf.residuals",
     ],
 )
 def test_the_public_examples_run_as_doctests(module):
