@@ -28,6 +28,7 @@ import logging
 import multiprocessing
 import os
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -166,8 +167,25 @@ class Executor(abc.ABC):
         self.close(cancel=exc_type is not None)
 
 
-def _init_worker() -> None:
+#: Seconds between a pool worker's checks that the process that started it is alive.
+ORPHAN_CHECK_S = 1.0
+
+
+def _init_worker(parent: int) -> None:
     single_threaded()
+    threading.Thread(target=_exit_when_orphaned, args=(parent,), daemon=True).start()
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    """End this worker once its parent is gone (killed with SIGKILL, say).
+
+    A process pool's workers otherwise outlive a killed batch and go on fitting, taking the
+    CPU from the rerun that resumes the batch. A result being written when the worker ends is
+    lost, never half-written (writes are atomic); the rerun fits that task again.
+    """
+    while os.getppid() == parent:
+        time.sleep(ORPHAN_CHECK_S)
+    os._exit(1)
 
 
 class LocalPool(Executor):
@@ -193,6 +211,7 @@ class LocalPool(Executor):
                 max_workers=self.n_workers,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_init_worker,
+                initargs=(os.getpid(),),
             )
         return self._pool
 
