@@ -18,8 +18,10 @@ import collections
 import sys
 from pathlib import Path
 
-#: Stages of a fit, by the first frame below ``fit_table`` (or the CLI) that names them.
+#: Stages of a fit or a wavelength test, by a frame on the stack (first match wins, so a stage
+#: that calls others, K-fold's refits, comes before them).
 STAGES = (
+    ("loo_kfold", "K-fold refits"),
     ("find_map", "MAP search"),
     ("ensemble_starts", "starting points"),
     ("sample_ensembles", "sampling (main thread)"),
@@ -29,7 +31,9 @@ STAGES = (
     ("_assemble", "building the run"),
     ("loo", "LOO and summary"),
     ("run_summary", "LOO and summary"),
-    ("kfold", "K-fold refits"),
+    ("residual_map", "residual maps (wavelength)"),
+    ("figure_data", "figure data (wavelength)"),
+    ("compare_hypotheses", "LOO comparison (wavelength)"),
     ("write_run", "writing"),
     ("open_source", "loading the source"),
 )
