@@ -19,6 +19,7 @@ The runs go to ``runs/nbrdf-convergence/`` (ignored by git); a rerun reuses ever
 import argparse
 import csv
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -46,10 +47,12 @@ def _row(material: str, run: Path) -> dict:
         sampling = json.loads(f.attrs["sampling"])
         timings = json.loads(f.attrs["timings"])
         commit = json.loads(f.attrs["versions"]).get("commit", "")
-        sigma0 = float(f["posterior"]["sigma0"][()].mean()) if "sigma0" in f["posterior"] else None
+        post = f["posterior"]
+        sigma0 = float(post["sigma0"][()].mean()) if "sigma0" in post else None
+        params = sampling["diagnostics"]["parameters"]
+        worst_rhat = max(params, key=lambda p: params[p]["nested_rhat"])
+        apart = _ensembles_apart(post[worst_rhat][()], post["ensemble"][()])
     diag = sampling["diagnostics"]
-    params = diag["parameters"]
-    worst_rhat = max(params, key=lambda p: params[p]["nested_rhat"])
     worst_ess = min(params, key=lambda p: params[p]["ess_bulk"])
     limits = diag["thresholds"]
     why = []
@@ -57,7 +60,12 @@ def _row(material: str, run: Path) -> dict:
         slow = [p for p, d in params.items() if d["nested_rhat"] > limits["max_nested_rhat"]]
         few = [p for p, d in params.items() if d["ess_bulk"] < limits["min_ess"]]
         if slow:
-            why.append(f"nested R-hat > {limits['max_nested_rhat']:g}: " + " ".join(slow))
+            why.append(
+                f"nested R-hat > {limits['max_nested_rhat']:g}: "
+                + " ".join(slow)
+                + f" (ensemble means of {worst_rhat} up to {apart:.1f} within-ensemble sd"
+                " apart)"
+            )
         if few:
             why.append(f"bulk ESS < {limits['min_ess']:g}: " + " ".join(few))
         if not why:
@@ -81,6 +89,20 @@ def _row(material: str, run: Path) -> dict:
         "why": "; ".join(why),
         "commit": commit,
     }
+
+
+def _ensembles_apart(draws, ensemble) -> float:
+    """How far apart the ensembles' means are: (max − min) / pooled within-ensemble sd.
+
+    Well above 1: the ensembles sit in different places (modes, or not yet mixed); near or
+    below 1 with a nested R-hat above its threshold: they overlap but mix slowly.
+    """
+    import numpy as np
+
+    groups = [draws[ensemble == k].ravel() for k in np.unique(ensemble)]
+    means = np.array([g.mean() for g in groups])
+    within = math.sqrt(np.mean([g.var() for g in groups]))
+    return float((means.max() - means.min()) / within) if within > 0 else math.inf
 
 
 def main(argv: list[str] | None = None) -> int:
