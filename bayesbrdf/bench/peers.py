@@ -64,12 +64,11 @@ import numpy as np
 
 from bayesbrdf.core.atomic import output_folder, write_rows_csv
 from bayesbrdf.core.errors import BadInput
-from bayesbrdf.inference.moves import DEFAULT_PILOT
+from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
 from bayesbrdf.reduction import Reduced
 
 __all__ = [
     "LS_START",
-    "OTHER_MOVES",
     "PEERS_COLUMNS",
     "PRESET",
     "NumpyModel",
@@ -536,9 +535,9 @@ def bench_peers(
         methods.append(b0)
         _say(log, b0)
     default_moves = resolve_moves(FitOptions(max_steps=steps)).moves
-    other = OTHER_MOVES[0] if default_moves == "surrogate" else OTHER_MOVES[1]
+    (other,) = (m for m in MOVE_SETS if m != default_moves)
     bs = None
-    if surrogate and (other == OTHER_MOVES[0] or steps > DEFAULT_PILOT):
+    if surrogate and (other == "de-stretch" or steps > DEFAULT_PILOT):
         bs = bayesbrdf_fit(
             table, spec, truth, walkers=walkers, ensembles=ensembles, steps=steps, seed=seed,
             quick=quick, moves=other,
@@ -589,10 +588,6 @@ def bench_peers(
     return result
 
 
-#: The move sets of (d): the one the default did not take runs beside it.
-OTHER_MOVES = ("de-stretch", "surrogate")
-
-
 def _key(moves: str) -> str:
     """The result key of a move set's ratios (``de-stretch`` -> ``de_stretch``)."""
     return moves.replace("-", "_")
@@ -600,7 +595,7 @@ def _key(moves: str) -> str:
 
 def other_moves(result: Mapping) -> list[tuple[str, dict]]:
     """``(flag, ratios)`` of (d) in a :func:`bench_peers` result: the other move set, if it ran."""
-    return [(flag, result[_key(flag)]) for flag in OTHER_MOVES if result.get(_key(flag))]
+    return [(flag, result[_key(flag)]) for flag in MOVE_SETS if result.get(_key(flag))]
 
 
 def _ratios(bb: dict, lm: dict) -> tuple[float, float, float]:

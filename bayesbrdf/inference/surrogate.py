@@ -88,7 +88,7 @@ class QuadraticSurrogate:
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """The surrogate at ``z`` (n, P): (n,), ``-inf`` outside the box."""
         z = np.asarray(z, dtype=float)
-        inside = np.all((z >= self.low) & (z <= self.high), axis=1)
+        inside = self._inside(z)
         cols = self._quadratic_columns(z.shape[1])
         u1 = np.empty((z.shape[0], len(cols) + 1))
         u1[:, 0] = 1.0
@@ -104,8 +104,11 @@ class QuadraticSurrogate:
 
     def share_inside(self, z: np.ndarray) -> float:
         """The share of the rows of ``z`` (n, P) inside the box where the surrogate is finite."""
-        z = np.asarray(z, dtype=float)
-        return float(np.mean(np.all((z >= self.low) & (z <= self.high), axis=1)))
+        return float(np.mean(self._inside(np.asarray(z, dtype=float))))
+
+    def _inside(self, z: np.ndarray) -> np.ndarray:
+        """(n,) bool: which rows of ``z`` lie in the box."""
+        return np.all((z >= self.low) & (z <= self.high), axis=1)
 
     def _quadratic_columns(self, n_dim: int) -> list[int]:
         return [i for i in range(n_dim) if i != self.noise_column]
