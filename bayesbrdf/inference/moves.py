@@ -101,30 +101,62 @@ def _transition_class():
         def propose(self, model, state):
             if self.surrogate is None or model.random.rand() >= TRANSITION_WEIGHT:
                 return self._plain_move(model.random).propose(model, state)
-            random = model.random
-            for move, _ in self.plain:
-                move.setup(state.coords)
             n_walkers = state.coords.shape[0]
             accepted = np.zeros(n_walkers, dtype=bool)
             every = np.arange(n_walkers)
-            split_of = every % self.nsplits
-            random.shuffle(split_of)
-            for split in range(self.nsplits):
-                mine = split_of == split
-                x0 = state.coords[mine]
-                rest = [state.coords[split_of == j] for j in range(self.nsplits) if j != split]
-                s0 = self.surrogate(x0)
-                y, s_y = self._inner_chain(x0, s0, rest, random)
-                lp_y, blobs = model.compute_log_prob_fn(y)
-                with np.errstate(invalid="ignore"):  # -inf - -inf outside the box: rejected
-                    log_ratio = (lp_y - state.log_prob[mine]) - (s_y - s0)
-                    take = log_ratio > np.log(random.rand(len(y)))
+            now = [state]  # the state after each half's update, read by the next half
+            for mine, y, lp_y, blobs, log_ratio in self._transitions(
+                lambda: (now[0].coords, now[0].log_prob), model.compute_log_prob_fn, model.random
+            ):
+                take = log_ratio > np.log(model.random.rand(len(y)))
                 accepted[every[mine][take]] = True
                 self.n_proposed += len(y)
                 self.n_accepted += int(take.sum())
                 new = emcee.State(y, log_prob=lp_y, blobs=blobs)
-                state = self.update(state, new, accepted, mine)
-            return state, accepted
+                now[0] = self.update(now[0], new, accepted, mine)
+            return now[0], accepted
+
+        def trial_acceptance(self, coords, log_prob, log_prob_fn, random, n_trials: int) -> float:
+            """The mean acceptance probability of ``n_trials`` transitions from ``coords``.
+
+            Each trial proposes for every walker from the same state (nothing is updated):
+            ``log_prob_fn`` ((n, P) -> (n,)) is called ``n_trials · nsplits`` times, and
+            ``random`` (a ``numpy.random.RandomState``) draws every choice, so the estimate
+            is a deterministic function of the state and the generator's seed.
+            """
+            probability = []
+            for _ in range(n_trials):
+                for *_, log_ratio in self._transitions(
+                    lambda: (coords, log_prob), lambda y: (log_prob_fn(y), None), random
+                ):
+                    probability.append(np.exp(np.minimum(log_ratio, 0.0)))
+            return float(np.mean(np.concatenate(probability)))
+
+        def _transitions(self, current, evaluate, random):
+            """Propose a transition for each half-ensemble in turn, the other held fixed.
+
+            ``current()`` gives the walkers' coordinates and log posterior; it is called
+            again for each half, so the caller's acceptance of one half counts for the next.
+            Yields the half's mask, the proposals ``y``, their log posterior and blobs
+            (``evaluate(y)``) and the log acceptance ratio.
+            """
+            coords, _ = current()
+            for move, _ in self.plain:
+                move.setup(coords)
+            split_of = np.arange(coords.shape[0]) % self.nsplits
+            random.shuffle(split_of)
+            for split in range(self.nsplits):
+                coords, log_prob = current()
+                mine = split_of == split
+                x0 = coords[mine]
+                rest = [coords[split_of == j] for j in range(self.nsplits) if j != split]
+                s0 = self.surrogate(x0)
+                y, s_y = self._inner_chain(x0, s0, rest, random)
+                lp_y, blobs = evaluate(y)
+                with np.errstate(invalid="ignore"):  # -inf - -inf outside the box: rejected
+                    log_ratio = (lp_y - log_prob[mine]) - (s_y - s0)
+                log_ratio = np.where(np.isnan(log_ratio), -np.inf, log_ratio)
+                yield mine, y, lp_y, blobs, log_ratio
 
         def _inner_chain(self, x, s_x, rest, random, first_half=None):
             """INNER_STEPS DE + stretch steps on the surrogate, ``rest`` held fixed.

@@ -82,8 +82,11 @@ from bayesbrdf.inference.moves import (
 from bayesbrdf.inference.schedule import (
     FAILED,
     FITTED,
+    MIN_TRIAL_ACCEPTANCE,
+    POOR,
     SETTLED,
     SETTLED_SHARE,
+    TRIAL_TRANSITIONS,
     SurrogateSchedule,
 )
 from bayesbrdf.inference.surrogate import QuadraticSurrogate, fit_surrogate
@@ -482,7 +485,8 @@ def _fit_surrogate(
 
     Returns the outcome for :class:`~bayesbrdf.inference.schedule.SurrogateSchedule` and the
     fit (None when it failed). It is ``SETTLED`` when ``previous`` (the fit a pilot earlier,
-    or None) holds :data:`~bayesbrdf.inference.schedule.SETTLED_SHARE` of the draws in its box.
+    or None) holds :data:`~bayesbrdf.inference.schedule.SETTLED_SHARE` of the draws in its box
+    and the walkers are not climbing (:func:`_climbing`).
     """
     column, floor = noise if noise is not None else (None, 0.0)
     x = sampler.get_chain()[step - 3 * pilot // 4 : step].reshape(-1, sampler.ndim)
@@ -490,8 +494,47 @@ def _fit_surrogate(
     fitted = fit_surrogate(x, lp, noise_column=column, floor=floor, bounds=bounds)
     if fitted is None:
         return FAILED, None
-    settled = previous is not None and previous.share_inside(x) >= SETTLED_SHARE
+    settled = (
+        previous is not None
+        and previous.share_inside(x) >= SETTLED_SHARE
+        and not _climbing(sampler.get_log_prob()[step - 3 * pilot // 4 : step], sampler.ndim)
+    )
     return (SETTLED if settled else FITTED), fitted
+
+
+def _climbing(lp: np.ndarray, n_dim: int) -> bool:
+    """Whether the walkers' log posterior (steps, walkers) still rises across the window.
+
+    The mean of the last quarter of the steps against the first: a rise of more than
+    ``sqrt(P / 2)`` nats, the sd of the log posterior over a P-dimensional Gaussian bulk, is
+    a climb. In the bulk the two means differ by far less (each averages a quarter of the
+    steps of every walker: with 32 walkers and τ ≥ the quarter, the difference has an sd of
+    about a quarter of that). On nbrdf:brass started 4400 nats below its bulk, an ensemble
+    whose walkers rose 6 nats over the last 75 steps had its fit settle at step 300 with a
+    spread rule (90 % of the draws in the previous box), and its surrogate then held the
+    walkers back for 2000 steps.
+    """
+    lp = lp[:, np.all(np.isfinite(lp), axis=0)]
+    if lp.shape[1] == 0:
+        return False
+    q = max(1, lp.shape[0] // 4)
+    return bool(lp[-q:].mean() - lp[:q].mean() > np.sqrt(n_dim / 2.0))
+
+
+def _trial(move, sampler, step: int, surrogate, log_prob, seed: int, k: int) -> float:
+    """The trial acceptance of ``surrogate`` from ensemble ``k``'s walkers at ``step``.
+
+    See :mod:`bayesbrdf.inference.schedule`; the generator is seeded by ``(seed, k, step)``,
+    so a resumed run's replay of the fit repeats the trial.
+    """
+    coords = sampler.get_chain()[step - 1]
+    lp = sampler.get_log_prob()[step - 1]
+    random = np.random.RandomState(np.random.MT19937(np.random.SeedSequence([seed, k, step])))
+    kept, move.surrogate = move.surrogate, surrogate
+    try:
+        return move.trial_acceptance(coords, lp, log_prob, random, TRIAL_TRANSITIONS)
+    finally:
+        move.surrogate = kept
 
 
 def _store_surrogate(backend, step: int, surrogate: QuadraticSurrogate | None) -> None:
@@ -715,11 +758,18 @@ def sample_ensembles(
 
     last_fit: list[QuadraticSurrogate | None] = [None] * k_ens
 
+    trials: list[list[list]] = [[] for _ in range(k_ens)]
+
     def fit(k: int, step: int) -> str:
         """Ensemble k's fit at ``step``; its move samples with it if the schedule uses it."""
         assert schedule is not None
         previous = last_fit[k] if schedule.may_settle(k) else None
         outcome, last_fit[k] = _fit_surrogate(samplers[k], step, pilot, noise, bounds, previous)
+        if schedule.would_use(k, outcome):
+            acceptance = _trial(transitions[k], samplers[k], step, last_fit[k], checked, seed, k)
+            trials[k].append([step, acceptance])
+            if acceptance < MIN_TRIAL_ACCEPTANCE:
+                outcome = POOR
         schedule.record(k, step, outcome)
         used = last_fit[k] if schedule.uses(k) else None
         if used is not transitions[k].surrogate:
@@ -808,6 +858,7 @@ def sample_ensembles(
             {
                 **_surrogate_info(m, check.chains[ensemble == k], check.lp[ensemble == k]),
                 "fits": [[step, outcome] for step, outcome in schedule.fits[k]],
+                "trials": trials[k],
             }
             for k, m in enumerate(transitions)
         ]

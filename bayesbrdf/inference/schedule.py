@@ -25,6 +25,20 @@ every ensemble settles within five fits (by step 150) and accepts all of its tra
 ``synthetic:metal-diffraction`` 98.9-100 % of the draws of the fit at ``2 pilot`` lie in the
 first fit's box, so the threshold of 90 % leaves such runs as they were.
 
+A fit the ensemble would use (its first, or a settled one) is tried first: from the walkers'
+state at the fit, :data:`TRIAL_TRANSITIONS` transitions are proposed for every walker and
+scored by their mean acceptance probability (nothing is accepted; the proposals come from a
+generator seeded by the run's seed, the ensemble and the step, and do not touch the sampler's).
+Below :data:`MIN_TRIAL_ACCEPTANCE` the fit is :data:`POOR`: not used, and the ensemble keeps
+fitting. The threshold is where transitions stop paying: a step is a transition with
+probability 0.8 (:data:`~bayesbrdf.inference.moves.TRANSITION_WEIGHT`), an accepted one is
+worth about τ ≈ 30 plain steps (a nearly independent draw), so a kernel whose transitions
+accept ``a`` advances about ``0.2 + 0.8 · 30 · a`` plain steps' worth per step, less than plain
+steps alone for ``a`` below 0.03, before the cost of the inner chains. On 19 MERL
+reconstructions (results/nbrdf_convergence.csv at bd1d675), every fit that did not converge in
+6000 steps had an ensemble whose settled surrogate accepted under 21 % of its transitions, 8 of
+10 under 1 %; the same materials at another seed converged in a few hundred steps.
+
 Each fit depends on the chain so far, so the kernel is adapted; the adaptation is finite (at
 most :data:`MAX_FITS` fits, at fixed steps), every kernel leaves the posterior invariant, and
 the draws up to the last change of any ensemble's kernel are burn-in
@@ -39,10 +53,25 @@ resumed run makes the transitions the uninterrupted one made.
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-__all__ = ["FAILED", "FITTED", "MAX_FITS", "SETTLED", "SETTLED_SHARE", "SurrogateSchedule"]
+__all__ = [
+    "FAILED",
+    "FITTED",
+    "MAX_FITS",
+    "MIN_TRIAL_ACCEPTANCE",
+    "POOR",
+    "SETTLED",
+    "SETTLED_SHARE",
+    "TRIAL_TRANSITIONS",
+    "SurrogateSchedule",
+]
 
-#: Outcomes of a fit: no surrogate; a surrogate; a surrogate that ends the adaptation.
-FAILED, FITTED, SETTLED = "failed", "fitted", "settled"
+#: Outcomes of a fit: no surrogate; a surrogate; a surrogate that ends the adaptation; a
+#: surrogate that would be used but failed its trial (not used, and the adaptation goes on).
+FAILED, FITTED, SETTLED, POOR = "failed", "fitted", "settled", "poor"
+#: Mean acceptance probability of the trial transitions below which a fit is :data:`POOR`.
+MIN_TRIAL_ACCEPTANCE = 0.05
+#: Transitions per walker in a fit's trial.
+TRIAL_TRANSITIONS = 4
 #: Share of a fit's draws inside the previous fit's box for the fit to settle.
 SETTLED_SHARE = 0.9
 #: Fits an ensemble makes at most (steps ``pilot`` to ``MAX_FITS · pilot``).
@@ -87,8 +116,15 @@ class SurrogateSchedule:
         return len(made) < MAX_FITS and not (made and made[-1][1] == SETTLED)
 
     def may_settle(self, k: int) -> bool:
-        """Whether ensemble ``k``'s next fit may settle: its last one (a pilot ago) succeeded."""
+        """Whether ensemble ``k``'s next fit may settle: its last one (a pilot ago) succeeded.
+
+        A :data:`POOR` fit succeeded: its box says where the walkers were.
+        """
         return bool(self.fits[k]) and self.fits[k][-1][1] != FAILED
+
+    def would_use(self, k: int, outcome: str) -> bool:
+        """Whether ensemble ``k`` would sample with a fit of ``outcome`` made next."""
+        return outcome == SETTLED or (outcome == FITTED and not self.fits[k])
 
     def uses(self, k: int, i: int = -1) -> bool:
         """Whether ensemble ``k`` samples with its ``i``-th fit (the first, or a settled one)."""
@@ -110,7 +146,7 @@ class SurrogateSchedule:
 
     def record(self, k: int, step: int, outcome: str) -> None:
         """Note the outcome of ensemble ``k``'s fit at ``step``."""
-        if outcome not in (FAILED, FITTED, SETTLED):
+        if outcome not in (FAILED, FITTED, SETTLED, POOR):
             raise ValueError(f"unknown fit outcome {outcome!r}")
         self.fits[k].append((int(step), outcome))
 

@@ -67,3 +67,26 @@ def test_inner_chains_are_palindromes_of_the_drawn_types():
     move._inner_chain(x, poor_surrogate(x), [x], np.random.RandomState(0))
     assert len(calls) == INNER_STEPS and calls == calls[::-1]
     assert set(calls) == {"D", "S"}
+
+
+def test_trial_acceptance_estimates_the_acceptance_of_real_transitions():
+    """The trial's mean acceptance probability against the share of real transitions accepted
+    from the same state (emcee's own propose, repeated), for a good and a poor surrogate."""
+    import emcee
+
+    x = MU + SD * np.random.RandomState(1).randn(64, 1)
+    lp = log_target(x)
+    for surrogate, low, high in ((log_target, 1.0, 1.0), (poor_surrogate, 0.02, 0.6)):
+        move = emcee_moves("surrogate")[0][0]
+        move.surrogate = surrogate
+        trial = move.trial_acceptance(x, lp, log_target, np.random.RandomState(2), n_trials=50)
+        again = move.trial_acceptance(x, lp, log_target, np.random.RandomState(2), n_trials=50)
+        assert trial == again and move.n_proposed == 0  # deterministic, and nothing counted
+        assert low <= trial <= high
+        model = emcee.model.Model(
+            log_target, lambda y: (log_target(y), None), map, np.random.RandomState(3)
+        )
+        for _ in range(200):
+            move.propose(model, emcee.State(x.copy(), log_prob=lp.copy()))
+        counted = move.n_accepted / move.n_proposed
+        assert abs(trial - counted) < 4 * np.sqrt(trial * (1 - trial) / move.n_proposed) + 0.02

@@ -428,6 +428,31 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
         )  # fmt: skip
 
 
+def test_fits_that_fail_their_trial_are_never_used_and_a_resume_repeats_the_trials(
+    tmp_path, monkeypatch
+):
+    import bayesbrdf.inference.sampling as sampling
+
+    monkeypatch.setattr(sampling, "MIN_TRIAL_ACCEPTANCE", 1.01)  # no trial can pass
+    starts = _starts3(k=2, w=8)
+    settings = dict(seed=21, min_ess=1e9, moves="surrogate", pilot=30, noise=(2, 0.0), chunk=40)
+    full = sample_ensembles(gaussian_and_scale, starts, max_steps=150, **settings)
+    for info in full.to_dict()["surrogates"]:
+        outcomes = [o for _, o in info["fits"]]
+        assert set(outcomes) <= {"failed", "fitted", "poor"} and "poor" in outcomes
+        assert not info["fitted"] and "transition_acceptance" not in info  # plain steps only
+        # a trial for each fit that would have been used, scored well (the fits are good)
+        assert [t[0] for t in info["trials"]] == [s for s, o in info["fits"] if o == "poor"]
+        assert all(0.5 < t[1] <= 1.0 for t in info["trials"])
+    path = tmp_path / "run.h5"
+    sample_ensembles(gaussian_and_scale, starts, max_steps=70, backend=path, **settings)
+    resumed = sample_ensembles(
+        gaussian_and_scale, starts, max_steps=150, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    assert resumed.to_dict()["surrogates"] == full.to_dict()["surrogates"]
+
+
 def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
     r = sample_ensembles(
         gaussian_and_scale, _starts3(k=2, w=6), seed=1, max_steps=60, chunk=60, min_ess=1e9,

@@ -2,7 +2,14 @@
 
 import pytest
 
-from bayesbrdf.inference.schedule import FAILED, FITTED, MAX_FITS, SETTLED, SurrogateSchedule
+from bayesbrdf.inference.schedule import (
+    FAILED,
+    FITTED,
+    MAX_FITS,
+    POOR,
+    SETTLED,
+    SurrogateSchedule,
+)
 
 
 def _run(outcomes: dict[int, list[str]], pilot: int = 10, n: int = 2, until: int = 1000):
@@ -70,3 +77,18 @@ def test_fits_fall_on_multiples_of_pilot_only():
 def test_replay_makes_exactly_the_fits_up_to_its_step(until):
     s = _run({0: [], 1: []}, until=until)
     assert [step for step, _ in s.fits[0]] == list(range(10, until + 1, 10))
+
+
+def test_a_poor_fit_is_not_used_and_the_ensemble_keeps_fitting():
+    s = SurrogateSchedule(10, 1)
+    assert s.would_use(0, FITTED) and s.would_use(0, SETTLED) and not s.would_use(0, FAILED)
+    s.record(0, 10, POOR)  # the first fit, failed its trial
+    assert not s.uses(0) and s.adapting(0) and s.may_settle(0)  # its box still counts
+    assert not s.would_use(0, FITTED) and s.would_use(0, SETTLED)
+    s.record(0, 20, POOR)  # a settling fit that failed its trial
+    assert not s.uses(0) and s.adapting(0) and s.min_burn == 0  # plain steps throughout
+    s.record(0, 30, SETTLED)
+    assert s.uses(0) and not s.adapting(0) and s.min_burn == 30
+    used_first = _run({0: [FITTED, POOR, FITTED, SETTLED]}, n=1)
+    assert used_first.min_burn == 40  # back to plain steps at 20, settled at 40
+    assert [used_first.uses(0, i) for i in range(4)] == [True, False, False, True]
