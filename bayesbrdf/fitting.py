@@ -653,6 +653,9 @@ def fit_table(
         candidates = priors.to_unconstrained(draws)
         if starts:
             candidates = np.vstack([_start_candidates(starts, names, priors), candidates])
+        guided = _guided_start(det.reference, spec, names, draws)
+        if guided is not None:  # always started, whatever its value (see _guided_start)
+            candidates = np.vstack([_start_candidates([guided], names, priors), candidates])
         free = spec.diffraction == "diffraction-free"
         n_starts = options.n_map_starts_free if free else options.n_map_starts
         # Per-channel lobes (H_free of the wavelength test) make the posterior multi-modal
@@ -661,18 +664,22 @@ def fit_table(
         # 4 starts with block restarts (one channel at a time) for 5, 16 starts for 4, 16 with
         # block restarts for all 7.
         with stage(
-            progress, "MAP", f"of {spec.name}: {n_starts} starts from {len(candidates)} candidates"
+            progress,
+            "MAP",
+            f"of {spec.name}: {n_starts} starts from {len(candidates)} candidates"
+            + (" and one from the derivative test's specular fit" if guided is not None else ""),
         ):
             best = find_map(
                 post_map,
                 candidates,
                 bounds=bounds,
                 n_starts=n_starts,
+                required=int(guided is not None),
                 blocks=_channel_blocks(names) if free else (),
             )
         if dominance is not None:
             with stage(progress, "MAP", "polished with the dominance term"):
-                best = find_map(post, best.z[None], bounds=bounds, n_starts=1)
+                best = _polish(post, best, bounds)
         walker_starts = ensemble_starts(
             post, best, n_ensembles=options.ensembles, n_walkers=walkers, bounds=bounds, rng=rng
         )
@@ -917,6 +924,87 @@ def _channel_blocks(names: Sequence[str]) -> list[np.ndarray]:
         for c in CHANNELS
     ]
     return [b for b in blocks if b.size]
+
+
+#: Optima of the likelihood-only MAP search polished on the whole posterior, and the polish's
+#: iteration caps (L-BFGS-B, then Newton): a climb of thousands of nats needs more than the
+#: search's defaults (on nbrdf:brass, 150 and 8 stopped 660 nats below the optimum).
+N_POLISHED, POLISH_MAXITER, POLISH_NEWTON_STEPS = 2, 500, 30
+
+
+def _polish(post: LogPosterior, found, bounds: np.ndarray):
+    """The best of the :data:`N_POLISHED` optima (by whole posterior) polished on ``post``.
+
+    The dominance term can reorder the likelihood's optima: on nbrdf:brass at the batch's
+    seed the likelihood's best optimum (α = 0.20, the lobe nearly off) is 285 nats above the
+    one at α = 0.008, and 4400 nats below it once the derivative test's term is added.
+    """
+    from bayesbrdf.inference.start import find_map
+
+    values = post(found.optima)
+    top = np.argsort(-np.where(np.isfinite(values), values, -np.inf))[:N_POLISHED]
+    polished = [
+        find_map(
+            post,
+            found.optima[i][None],
+            bounds=bounds,
+            n_starts=1,
+            maxiter=POLISH_MAXITER,
+            newton_steps=POLISH_NEWTON_STEPS,
+        )
+        for i in top
+    ]
+    return max(polished, key=lambda r: r.log_post)
+
+
+def _guided_start(
+    reference, spec: ModelSpec, names: tuple[str, ...], draws: np.ndarray
+) -> dict[str, float] | None:
+    """A MAP start (natural units) from the derivative test's specular fit, or None.
+
+    The fit behind N_S (:class:`~bayesbrdf.dettest.specular.SpecularFit`) is Lambert + GGX +
+    an f-only term fitted to the same data by linear least squares over a roughness grid, so
+    its α lies in the data's own basin. It gives ``kd_c = π lambert_c``, ``alpha``, ``ks``
+    (the channels' mean; per channel with free ks), Schlick's ``F0_c``, and for the 2015
+    diffraction lobes ``psd_A``, ``psd_b = β λ`` and ``psd_c`` (medians over the channels with
+    a term, or per channel), and ``sigma0`` (the median relative residual); every other
+    parameter is the median of the prior ``draws``. None for a model without a GGX or
+    Beckmann lobe, or when the test made no fit.
+
+    Prior draws alone can all miss that basin: on nbrdf:brass at the batch's seed the 4 best
+    of 2000 led the search to α = 0.15 with the lobe switched off (ks = 0.001), 4400 nats
+    below the mode at α = 0.010, and the walkers took 1000-3000 steps to climb there.
+    """
+    if reference is None or spec.specular not in ("ggx", "beckmann"):
+        return None
+    start = dict(zip(names, np.median(draws, axis=0), strict=True))
+    lam = dict(zip(CHANNELS, spec.wavelengths, strict=True))
+    has_term = reference.f_amplitude > 0.0
+    per_channel = {
+        "kd": np.pi * reference.lambert,
+        "ks": reference.ks,
+        "F0": reference.F0,
+        "psd_A": reference.f_amplitude,
+        "psd_b": reference.f_beta * np.array([lam[c] for c in CHANNELS]),
+        "psd_c": reference.f_exponent,
+    }
+    shared = {"alpha": reference.alpha, "ks": float(np.mean(reference.ks))}
+    shared["sigma0"] = float(np.median(reference.rms))
+    psd = spec.diffraction in ("diffraction", "diffraction-achromatic", "diffraction-free")
+    for key in ("psd_A", "psd_b", "psd_c"):
+        if psd and has_term.any():
+            shared[key] = float(np.median(per_channel[key][has_term]))
+    if spec.diffraction == "diffraction-achromatic" and has_term.any():
+        shared["psd_b"] = float(np.median(reference.f_beta[has_term])) * lam["G"]
+    for name in names:
+        key, _, channel = name.rpartition("_")
+        if channel in CHANNELS and key in per_channel:
+            if key.startswith("psd") and not (psd and has_term[CHANNELS.index(channel)]):
+                continue
+            start[name] = float(per_channel[key][CHANNELS.index(channel)])
+        elif name in shared:
+            start[name] = shared[name]
+    return start
 
 
 def _start_candidates(

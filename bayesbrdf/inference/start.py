@@ -87,6 +87,7 @@ def find_map(
     *,
     bounds: np.ndarray,
     n_starts: int = 4,
+    required: int = 0,
     maxiter: int = 150,
     newton_steps: int = 8,
     blocks: Sequence[np.ndarray] = (),
@@ -103,7 +104,10 @@ def find_map(
     bounds : numpy.ndarray
         (P, 2) bounds of the support in sampler coordinates (may be infinite).
     n_starts : int
-        Number of local optimisations.
+        Number of local optimisations from the best candidates.
+    required : int
+        The first ``required`` candidates are started too, whatever their value (e.g. a
+        start the data suggest, whose basin the best prior draws may all miss).
     maxiter : int
         Iteration cap per L-BFGS-B run.
     newton_steps : int
@@ -130,7 +134,9 @@ def find_map(
     finite = np.isfinite(values)
     if not finite.any():
         raise RuntimeError("no candidate start has a finite log posterior")
-    chosen = np.argsort(-np.where(finite, values, -np.inf))[:n_starts]
+    forced = [i for i in range(min(required, len(candidates))) if finite[i]]
+    ranked = [i for i in np.argsort(-np.where(finite, values, -np.inf)) if i not in forced]
+    chosen = forced + ranked[:n_starts]
 
     lo, hi = bounds[:, 0], bounds[:, 1]
     width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
