@@ -80,6 +80,7 @@ from bayesbrdf.inference.moves import (
     emcee_moves,
 )
 from bayesbrdf.inference.schedule import (
+    DROPPED,
     FAILED,
     FITTED,
     MIN_TRIAL_ACCEPTANCE,
@@ -761,13 +762,26 @@ def sample_ensembles(
     trials: list[list[list]] = [[] for _ in range(k_ens)]
 
     def fit(k: int, step: int) -> str:
-        """Ensemble k's fit at ``step``; its move samples with it if the schedule uses it."""
+        """Ensemble k's fit at ``step``; its move samples with it if the schedule uses it.
+
+        An ensemble that samples with a settled fit tries it again instead, and drops it
+        (back to plain steps and fitting) when the trial fails.
+        """
         assert schedule is not None
+        if schedule.monitoring(k):
+            acceptance = _trial(transitions[k], samplers[k], step, last_fit[k], checked, seed, k)
+            trials[k].append([int(step), acceptance])
+            if acceptance >= MIN_TRIAL_ACCEPTANCE:
+                return SETTLED
+            schedule.record(k, step, DROPPED)
+            transitions[k].surrogate = None
+            _store_surrogate(backends[k], step, None)
+            return DROPPED
         previous = last_fit[k] if schedule.may_settle(k) else None
         outcome, last_fit[k] = _fit_surrogate(samplers[k], step, pilot, noise, bounds, previous)
         if schedule.would_use(k, outcome):
             acceptance = _trial(transitions[k], samplers[k], step, last_fit[k], checked, seed, k)
-            trials[k].append([step, acceptance])
+            trials[k].append([int(step), acceptance])
             if acceptance < MIN_TRIAL_ACCEPTANCE:
                 outcome = POOR
         schedule.record(k, step, outcome)

@@ -39,9 +39,16 @@ reconstructions (results/nbrdf_convergence.csv at bd1d675), every fit that did n
 6000 steps had an ensemble whose settled surrogate accepted under 21 % of its transitions, 8 of
 10 under 1 %; the same materials at another seed converged in a few hundred steps.
 
+A settled fit in use is tried again at every later multiple of ``pilot`` (the same trial, from
+the walkers' state then): the walkers can move on to where the quadratic no longer holds. On
+nbrdf:beige-fabric an ensemble's fit settled at step 200 with a trial of 0.27, and its
+transitions then accepted 0.7 % of the time over 6000 steps (the surrogate's error over the kept
+draws had an sd of 708 nats). A failed trial drops the fit (:data:`DROPPED`): plain steps, and
+the ensemble fits again, within :data:`MAX_FITS` fits and drops.
+
 Each fit depends on the chain so far, so the kernel is adapted; the adaptation is finite (at
 most :data:`MAX_FITS` fits, at fixed steps), every kernel leaves the posterior invariant, and
-the draws up to the last change of any ensemble's kernel are burn-in
+the draws up to the last change of any ensemble's kernel (a drop included) are burn-in
 (:attr:`SurrogateSchedule.min_burn`). After it the chain is a homogeneous Markov chain with
 the posterior as its invariant distribution.
 
@@ -54,10 +61,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 __all__ = [
+    "DROPPED",
     "FAILED",
     "FITTED",
     "MAX_FITS",
     "MIN_TRIAL_ACCEPTANCE",
+    "OUTCOMES",
     "POOR",
     "SETTLED",
     "SETTLED_SHARE",
@@ -66,8 +75,10 @@ __all__ = [
 ]
 
 #: Outcomes of a fit: no surrogate; a surrogate; a surrogate that ends the adaptation; a
-#: surrogate that would be used but failed its trial (not used, and the adaptation goes on).
-FAILED, FITTED, SETTLED, POOR = "failed", "fitted", "settled", "poor"
+#: surrogate that would be used but failed its trial (not used, and the adaptation goes on); a
+#: settled surrogate that failed a later trial (dropped, and the adaptation goes on).
+FAILED, FITTED, SETTLED, POOR, DROPPED = "failed", "fitted", "settled", "poor", "dropped"
+OUTCOMES = (FAILED, FITTED, SETTLED, POOR, DROPPED)
 #: Mean acceptance probability of the trial transitions below which a fit is :data:`POOR`.
 MIN_TRIAL_ACCEPTANCE = 0.05
 #: Transitions per walker in a fit's trial.
@@ -92,15 +103,15 @@ class SurrogateSchedule:
     Attributes
     ----------
     fits : list of list of (int, str)
-        Per ensemble, the ``(step, outcome)`` of every fit made (:data:`FAILED`,
-        :data:`FITTED` or :data:`SETTLED`).
+        Per ensemble, the ``(step, outcome)`` of every fit made and of every drop (one of
+        :data:`OUTCOMES`).
 
     Examples
     --------
     >>> s = SurrogateSchedule(100, 1)
     >>> s.record(0, 100, FAILED); s.record(0, 200, FITTED); s.record(0, 300, SETTLED)
-    >>> [s.uses(0, i) for i in range(3)], s.min_burn, s.next_fit(300)
-    ([False, False, True], 300, None)
+    >>> [s.uses(0, i) for i in range(3)], s.min_burn, s.adapting(0), s.due(400)
+    ([False, False, True], 300, False, [0])
     """
 
     pilot: int
@@ -114,6 +125,11 @@ class SurrogateSchedule:
         """Whether ensemble ``k`` still fits surrogates."""
         made = self.fits[k]
         return len(made) < MAX_FITS and not (made and made[-1][1] == SETTLED)
+
+    def monitoring(self, k: int) -> bool:
+        """Whether ensemble ``k`` samples with a settled fit (tried again at every pilot)."""
+        made = self.fits[k]
+        return bool(made) and made[-1][1] == SETTLED
 
     def may_settle(self, k: int) -> bool:
         """Whether ensemble ``k``'s next fit may settle: its last one (a pilot ago) succeeded.
@@ -133,20 +149,20 @@ class SurrogateSchedule:
         return made[i][1] == SETTLED or (i == 0 and made[i][1] == FITTED)
 
     def due(self, step: int) -> list[int]:
-        """The ensembles that fit a surrogate at ``step``."""
+        """The ensembles that fit a surrogate, or try their settled one again, at ``step``."""
         if step <= 0 or step % self.pilot:
             return []
-        return [k for k in range(self.n_ensembles) if self.adapting(k)]
+        return [k for k in range(self.n_ensembles) if self.adapting(k) or self.monitoring(k)]
 
     def next_fit(self, done: int) -> int | None:
-        """The first step after ``done`` at which an ensemble fits; None when none will."""
-        if not any(self.adapting(k) for k in range(self.n_ensembles)):
+        """The first step after ``done`` at which an ensemble is due; None when none will be."""
+        if not any(self.adapting(k) or self.monitoring(k) for k in range(self.n_ensembles)):
             return None
         return (done // self.pilot + 1) * self.pilot
 
     def record(self, k: int, step: int, outcome: str) -> None:
-        """Note the outcome of ensemble ``k``'s fit at ``step``."""
-        if outcome not in (FAILED, FITTED, SETTLED, POOR):
+        """Note the outcome of ensemble ``k``'s fit, or the drop of its surrogate, at ``step``."""
+        if outcome not in OUTCOMES:
             raise ValueError(f"unknown fit outcome {outcome!r}")
         self.fits[k].append((int(step), outcome))
 
@@ -154,8 +170,8 @@ class SurrogateSchedule:
     def min_burn(self) -> int:
         """The last step at which an ensemble's kernel changed (0 if none did).
 
-        A kernel changes at a fit it uses, and at the first fit it does not use after one it
-        did (back to plain steps).
+        A kernel changes at a fit it uses, and at the first fit it does not use (or a drop)
+        after one it did (back to plain steps).
         """
         changed = [
             step
@@ -166,7 +182,7 @@ class SurrogateSchedule:
         return max(changed, default=0)
 
     def replay(self, done: int, fit: Callable[[int, int], object]) -> None:
-        """Make the fits of steps up to ``done`` again; ``fit(k, step)`` records each one."""
+        """Make the fits and trials of steps up to ``done`` again; ``fit(k, step)`` each one."""
         step = self.pilot
         while step <= done:
             for k in self.due(step):

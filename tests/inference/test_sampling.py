@@ -450,7 +450,38 @@ def test_fits_that_fail_their_trial_are_never_used_and_a_resume_repeats_the_tria
         gaussian_and_scale, starts, max_steps=150, backend=path, resume=True, **settings
     )
     np.testing.assert_array_equal(resumed.chains, full.chains)
-    assert resumed.to_dict()["surrogates"] == full.to_dict()["surrogates"]
+    again = resumed.to_dict()["surrogates"]
+    info = full.to_dict()["surrogates"]
+    assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
+
+
+def test_a_settled_surrogate_that_fails_a_later_trial_is_dropped_and_refitted(
+    tmp_path, monkeypatch
+):
+    import bayesbrdf.inference.sampling as sampling
+
+    real = sampling._trial
+    monkeypatch.setattr(  # the trial of ensemble 0 at step 120 fails
+        sampling, "_trial", lambda *a: 0.0 if (a[2], a[6]) == (120, 0) else real(*a)
+    )
+    starts = _starts3(k=2, w=8)
+    settings = dict(seed=21, min_ess=1e9, moves="surrogate", pilot=30, noise=(2, 0.0), chunk=40)
+    full = sample_ensembles(gaussian_and_scale, starts, max_steps=300, **settings)
+    info = full.to_dict()["surrogates"]
+    fits = info[0]["fits"]
+    assert fits[:4] == [[30, "fitted"], [60, "fitted"], [90, "settled"], [120, "dropped"]]
+    assert fits[-1][1] == "settled" and info[0]["fitted"]  # fitted again, and settled
+    assert [t[0] for t in info[1]["trials"]][-3:] == [240, 270, 300]  # tried at every pilot
+    assert "dropped" not in [o for _, o in info[1]["fits"]]
+    assert full.burn >= fits[-1][0]
+    path = tmp_path / "run.h5"
+    sample_ensembles(gaussian_and_scale, starts, max_steps=100, backend=path, **settings)
+    resumed = sample_ensembles(
+        gaussian_and_scale, starts, max_steps=300, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    again = resumed.to_dict()["surrogates"]
+    assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
 
 
 def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():

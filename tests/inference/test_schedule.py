@@ -3,6 +3,7 @@
 import pytest
 
 from bayesbrdf.inference.schedule import (
+    DROPPED,
     FAILED,
     FITTED,
     MAX_FITS,
@@ -13,11 +14,18 @@ from bayesbrdf.inference.schedule import (
 
 
 def _run(outcomes: dict[int, list[str]], pilot: int = 10, n: int = 2, until: int = 1000):
-    """Drive a schedule with the fit outcomes per ensemble, in order (then FAILED)."""
+    """Drive a schedule with the fit outcomes per ensemble, in order (then FAILED).
+
+    An ensemble with a settled fit passes its trials until its next outcome is DROPPED.
+    """
     schedule = SurrogateSchedule(pilot, n)
     left = {k: list(v) for k, v in outcomes.items()}
 
     def fit(k, step):
+        if schedule.monitoring(k):
+            if left[k] and left[k][0] == DROPPED:
+                schedule.record(k, step, left[k].pop(0))
+            return
         schedule.record(k, step, left[k].pop(0) if left[k] else FAILED)
 
     schedule.replay(until, fit)
@@ -27,7 +35,8 @@ def _run(outcomes: dict[int, list[str]], pilot: int = 10, n: int = 2, until: int
 def test_a_settled_second_fit_ends_the_adaptation_at_two_pilots():
     s = _run({0: [FITTED, SETTLED], 1: [FITTED, SETTLED]})
     assert s.fits == [[(10, FITTED), (20, SETTLED)], [(10, FITTED), (20, SETTLED)]]
-    assert s.min_burn == 20 and s.next_fit(20) is None and s.due(30) == []
+    assert s.min_burn == 20 and not s.adapting(0) and not s.adapting(1)
+    assert s.due(30) == [0, 1]  # the trials of the settled fits
 
 
 def test_fits_go_on_until_one_settles_and_burn_in_follows_the_last_change():
@@ -35,7 +44,7 @@ def test_fits_go_on_until_one_settles_and_burn_in_follows_the_last_change():
     assert [o for _, o in s.fits[0]] == [FAILED, FITTED, FITTED, FAILED, FITTED, SETTLED]
     assert [step for step, _ in s.fits[0]] == [10, 20, 30, 40, 50, 60]
     assert [s.uses(0, i) for i in range(6)] == [False] * 5 + [True]  # only the settled one
-    assert s.min_burn == 60 and s.next_fit(60) is None
+    assert s.min_burn == 60 and not (s.adapting(0) or s.adapting(1))
 
 
 def test_the_first_fit_is_used_until_a_later_one_does_not_settle():
@@ -92,3 +101,21 @@ def test_a_poor_fit_is_not_used_and_the_ensemble_keeps_fitting():
     used_first = _run({0: [FITTED, POOR, FITTED, SETTLED]}, n=1)
     assert used_first.min_burn == 40  # back to plain steps at 20, settled at 40
     assert [used_first.uses(0, i) for i in range(4)] == [True, False, False, True]
+
+
+def test_a_settled_fit_is_tried_at_every_pilot_and_a_failed_trial_restarts_the_fitting():
+    s = SurrogateSchedule(10, 1)
+    s.record(0, 10, FITTED)
+    s.record(0, 20, SETTLED)
+    assert not s.adapting(0) and s.monitoring(0) and s.due(30) == [0] and s.next_fit(20) == 30
+    s.record(0, 50, DROPPED)  # trials at 30 and 40 passed
+    assert not s.uses(0) and s.adapting(0) and not s.monitoring(0) and s.min_burn == 50
+    assert s.may_settle(0)  # the dropped fit's box says where the walkers were
+    s.record(0, 60, FITTED)
+    s.record(0, 70, SETTLED)
+    assert s.uses(0) and s.min_burn == 70
+    dropped = _run({0: [FITTED, SETTLED, DROPPED, SETTLED]}, n=1)
+    assert dropped.fits[0] == [(10, FITTED), (20, SETTLED), (30, DROPPED), (40, SETTLED)]
+    assert dropped.min_burn == 40
+    last = _run({0: [FAILED] * (MAX_FITS - 2) + [SETTLED, DROPPED]}, n=1)
+    assert len(last.fits[0]) == MAX_FITS and last.next_fit(10 * MAX_FITS) is None  # plain steps
