@@ -761,6 +761,11 @@ def sample_ensembles(
 
     trials: list[list[list]] = [[] for _ in range(k_ens)]
 
+    def passes_trial(k: int, step: int, surrogate: QuadraticSurrogate | None) -> bool:
+        acceptance = _trial(transitions[k], samplers[k], step, surrogate, checked, seed, k)
+        trials[k].append([int(step), acceptance])
+        return acceptance >= MIN_TRIAL_ACCEPTANCE
+
     def fit(k: int, step: int) -> str:
         """Ensemble k's fit at ``step``; its move samples with it if the schedule uses it.
 
@@ -769,9 +774,7 @@ def sample_ensembles(
         """
         assert schedule is not None
         if schedule.monitoring(k):
-            acceptance = _trial(transitions[k], samplers[k], step, last_fit[k], checked, seed, k)
-            trials[k].append([int(step), acceptance])
-            if acceptance >= MIN_TRIAL_ACCEPTANCE:
+            if passes_trial(k, step, last_fit[k]):
                 return SETTLED
             schedule.record(k, step, DROPPED)
             transitions[k].surrogate = None
@@ -779,11 +782,8 @@ def sample_ensembles(
             return DROPPED
         previous = last_fit[k] if schedule.may_settle(k) else None
         outcome, last_fit[k] = _fit_surrogate(samplers[k], step, pilot, noise, bounds, previous)
-        if schedule.would_use(k, outcome):
-            acceptance = _trial(transitions[k], samplers[k], step, last_fit[k], checked, seed, k)
-            trials[k].append([int(step), acceptance])
-            if acceptance < MIN_TRIAL_ACCEPTANCE:
-                outcome = POOR
+        if schedule.would_use(k, outcome) and not passes_trial(k, step, last_fit[k]):
+            outcome = POOR
         schedule.record(k, step, outcome)
         used = last_fit[k] if schedule.uses(k) else None
         if used is not transitions[k].surrogate:

@@ -37,7 +37,7 @@ accept ``a`` advances about ``0.2 + 0.8 · 30 · a`` plain steps' worth per step
 steps alone for ``a`` below 0.03, before the cost of the inner chains. On 19 MERL
 reconstructions (results/nbrdf_convergence.csv at bd1d675), every fit that did not converge in
 6000 steps had an ensemble whose settled surrogate accepted under 21 % of its transitions, 8 of
-10 under 1 %; the same materials at another seed converged in a few hundred steps.
+10 under 1 %.
 
 A settled fit in use is tried again at every later multiple of ``pilot`` (the same trial, from
 the walkers' state then): the walkers can move on to where the quadratic no longer holds. On
