@@ -97,3 +97,29 @@ def test_bad_held_out_masks_and_warm_starts_are_refused(table, full):
         fit_table(table, ModelSpec.parse("lambert+beckmann"), opts, warm=full)
     with pytest.raises(BadInput, match="walkers of shape"):
         fit_table(table, SPEC, replace(opts, walkers=22), warm=full)
+
+
+@pytest.mark.parametrize("preset", ["metal-diffraction", "plastic"])
+def test_the_guided_map_start_lies_near_a_synthetic_truth(preset):
+    """The derivative test's specular fit, mapped to the model's parameters (_guided_start)."""
+    from bayesbrdf.dettest import compute_dettest
+    from bayesbrdf.fitting import _guided_start
+    from bayesbrdf.io.synthetic import PRESETS
+    from bayesbrdf.reduction import reduce_table
+
+    truth = PRESETS[preset].parameters
+    reference = compute_dettest(reduce_table(open_source(f"synthetic:{preset}"))).reference
+    spec = ModelSpec.parse("lambert+ggx+diffraction")
+    names = (*truth, "sigma0")
+    draws = np.full((5, len(names)), 0.5)
+    start = _guided_start(reference, spec, names, draws)
+    for name, rel in (("alpha", 0.1), ("ks", 0.1), ("psd_A", 0.25), ("psd_b", 0.15)):
+        assert start[name] == pytest.approx(truth[name], rel=rel), name
+    for c in "RGB":
+        assert start[f"kd_{c}"] == pytest.approx(truth[f"kd_{c}"], abs=0.02)
+    # other Fresnel forms keep the prior draws' medians; no GGX or Beckmann lobe: no start
+    conductor = ModelSpec.parse("lambert+ggx+diffraction", fresnel="conductor")
+    start = _guided_start(reference, conductor, ("alpha", "n_R", "k_R"), np.full((5, 3), 0.5))
+    assert start["n_R"] == start["k_R"] == 0.5 and start["alpha"] == reference.alpha
+    tabulated = ModelSpec.parse("lambert+tabulated+diffraction")
+    assert _guided_start(reference, tabulated, names, draws) is None

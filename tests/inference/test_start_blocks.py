@@ -80,8 +80,9 @@ def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
 
     seen = {}
 
-    def spy(log_post, candidates, *, bounds, n_starts, blocks=()):
-        seen.update(n_starts=n_starts, blocks=[list(b) for b in blocks])
+    def spy(log_post, candidates, *, bounds, n_starts, required=0, blocks=()):
+        seen.update(n_starts=n_starts, blocks=[list(b) for b in blocks], required=required)
+        seen["first"] = candidates[0]
         raise _Stop
 
     monkeypatch.setattr(start, "find_map", spy)
@@ -93,6 +94,12 @@ def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
     reduced = reduce_table(table)  # the sampled names, in the sampler's order
     names = compile_plan(spec, ReducedScene(reduced), eps=reduced.eps).parameter_names
     assert [sorted(names[i] for i in b) for b in seen["blocks"]] == [sorted(b) for b in blocks]
+    # one more start, required: the derivative test's specular fit (alpha sampled in log)
+    from bayesbrdf.dettest import compute_dettest
+
+    assert seen["required"] == 1
+    alpha = compute_dettest(reduced).reference.alpha
+    assert seen["first"][names.index("alpha")] == pytest.approx(np.log(alpha), rel=1e-9)
 
 
 def test_channel_blocks_leave_out_wavelength_ratios_and_empty_channels():
@@ -103,3 +110,16 @@ def test_channel_blocks_leave_out_wavelength_ratios_and_empty_channels():
         ["kd_R", "psd_b_R"],
         ["kd_G", "psd_b_G"],
     ]
+
+
+def test_a_required_candidate_is_started_whatever_its_value(candidates):
+    """The best candidates all lie in the broad basins; a poor point near the narrow mode,
+    required, is started and wins (a start the data suggest, far down among prior draws)."""
+    near = np.full((1, 2 * N_BLOCKS), 1.5)  # on the narrow modes' slopes
+    pool = np.vstack([near, candidates])
+    assert log_post(near)[0] < np.sort(log_post(candidates))[-2]  # not among the 2 best
+    plain = find_map(log_post, pool, bounds=BOUNDS, n_starts=2)
+    assert not _at_peak(plain.z).all()
+    best = find_map(log_post, pool, bounds=BOUNDS, n_starts=2, required=1)
+    assert _at_peak(best.z).all() and len(best.optima) == 3  # the required start and the 2 best
+    assert best.log_post == pytest.approx(N_BLOCKS * HEIGHT, abs=1e-6)
