@@ -82,7 +82,7 @@ def _row(material: str, run: Path) -> dict:
         "worst_rhat_parameter": worst_rhat,
         "min_ess_bulk": _g(params[worst_ess]["ess_bulk"], 4),
         "worst_ess_parameter": worst_ess,
-        "tau_max": _g(max(sampling["tau"].values()), 3),
+        "tau_max": _g(max((t for t in sampling["tau"].values() if t is not None), default=None), 3),
         "sigma0": _g(sigma0, 3),
         "surrogate_fits": fits,
         "min_transition_acceptance": _g(min(acceptance), 3) if acceptance else "",
