@@ -226,13 +226,17 @@ def test_quick_fit_with_surrogate_moves_recovers_the_truth(tmp_path, capsys):
     assert info["move_set"] == "surrogate" and info["pilot"] == 100
     # What a quick run guarantees is exactness (above), not the surrogate's efficiency: its
     # 75 x 26 pilot draws hold ~400-600 distinct points, about what the 159-coefficient noise
-    # form needs (3 per coefficient), so the plain quadratic (91 coefficients) may stand in.
-    # Efficiency is measured by `bench peers` and the slow tier.
+    # form needs (3 per coefficient), so the plain quadratic (91 coefficients) may stand in;
+    # and its walkers are still relaxing at step 200, so the fit there need not settle (it
+    # is then not used). Efficiency is measured by `bench peers` and the slow tier.
     for e in info["surrogates"]:
+        assert [step for step, _ in e["fits"]] == [100, 200]
         if e["fitted"]:
             assert e["form"] in ("noise", "quadratic")
             assert e["n_points"] >= 3 * (91 if e["form"] == "quadratic" else 159)
-    assert any(e["fitted"] for e in info["surrogates"])
+    # the pilot's fits were tried, and transitions made with those that passed
+    tried = [e for e in info["surrogates"] if e["trials"] and e["trials"][0][0] == 100]
+    assert tried and all("transition_acceptance" in e for e in tried if e["trials"][0][1] > 0.05)
 
 
 def test_surrogate_moves_need_more_steps_than_the_pilot(tmp_path, capsys):
