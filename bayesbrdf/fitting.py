@@ -988,14 +988,17 @@ def _guided_start(
         "psd_b": reference.f_beta * np.array([lam[c] for c in CHANNELS]),
         "psd_c": reference.f_exponent,
     }
-    shared = {"alpha": reference.alpha, "ks": float(np.mean(reference.ks))}
-    shared["sigma0"] = float(np.median(reference.rms))
+    shared = {
+        "alpha": reference.alpha,
+        "ks": float(np.mean(reference.ks)),
+        "sigma0": float(np.median(reference.rms)),
+    }
     psd = spec.diffraction in ("diffraction", "diffraction-achromatic", "diffraction-free")
-    for key in ("psd_A", "psd_b", "psd_c"):
-        if psd and has_term.any():
+    if psd and has_term.any():
+        for key in ("psd_A", "psd_b", "psd_c"):
             shared[key] = float(np.median(per_channel[key][has_term]))
-    if spec.diffraction == "diffraction-achromatic" and has_term.any():
-        shared["psd_b"] = float(np.median(reference.f_beta[has_term])) * lam["G"]
+        if spec.diffraction == "diffraction-achromatic":
+            shared["psd_b"] = float(np.median(reference.f_beta[has_term])) * lam["G"]
     for name in names:
         key, _, channel = name.rpartition("_")
         if channel in CHANNELS and key in per_channel:

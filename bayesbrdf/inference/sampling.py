@@ -491,14 +491,14 @@ def _fit_surrogate(
     """
     column, floor = noise if noise is not None else (None, 0.0)
     x = sampler.get_chain()[step - 3 * pilot // 4 : step].reshape(-1, sampler.ndim)
-    lp = sampler.get_log_prob()[step - 3 * pilot // 4 : step].reshape(-1)
-    fitted = fit_surrogate(x, lp, noise_column=column, floor=floor, bounds=bounds)
+    window = sampler.get_log_prob()[step - 3 * pilot // 4 : step]  # (steps, walkers)
+    fitted = fit_surrogate(x, window.reshape(-1), noise_column=column, floor=floor, bounds=bounds)
     if fitted is None:
         return FAILED, None
     settled = (
         previous is not None
         and previous.share_inside(x) >= SETTLED_SHARE
-        and not _climbing(sampler.get_log_prob()[step - 3 * pilot // 4 : step], sampler.ndim)
+        and not _climbing(window, sampler.ndim)
     )
     return (SETTLED if settled else FITTED), fitted
 
@@ -528,8 +528,8 @@ def _trial(move, sampler, step: int, surrogate, log_prob, seed: int, k: int) -> 
     See :mod:`bayesbrdf.inference.schedule`; the generator is seeded by ``(seed, k, step)``,
     so a resumed run's replay of the fit repeats the trial.
     """
-    coords = sampler.get_chain()[step - 1]
-    lp = sampler.get_log_prob()[step - 1]
+    coords = sampler.get_chain(discard=step - 1)[0]  # the walkers at ``step`` only
+    lp = sampler.get_log_prob(discard=step - 1)[0]
     random = np.random.RandomState(np.random.MT19937(np.random.SeedSequence([seed, k, step])))
     kept, move.surrogate = move.surrogate, surrogate
     try:

@@ -152,13 +152,16 @@ class SurrogateSchedule:
         """The ensembles that fit a surrogate, or try their settled one again, at ``step``."""
         if step <= 0 or step % self.pilot:
             return []
-        return [k for k in range(self.n_ensembles) if self.adapting(k) or self.monitoring(k)]
+        return [k for k in range(self.n_ensembles) if self._due(k)]
 
     def next_fit(self, done: int) -> int | None:
         """The first step after ``done`` at which an ensemble is due; None when none will be."""
-        if not any(self.adapting(k) or self.monitoring(k) for k in range(self.n_ensembles)):
+        if not any(self._due(k) for k in range(self.n_ensembles)):
             return None
         return (done // self.pilot + 1) * self.pilot
+
+    def _due(self, k: int) -> bool:
+        return self.adapting(k) or self.monitoring(k)
 
     def record(self, k: int, step: int, outcome: str) -> None:
         """Note the outcome of ensemble ``k``'s fit, or the drop of its surrogate, at ``step``."""

@@ -428,6 +428,18 @@ def test_surrogate_run_resumes_bitwise_and_ignores_chunk_boundaries(tmp_path):
         )  # fmt: skip
 
 
+def _assert_resume_repeats(full, starts, settings, tmp_path, *, stop: int, max_steps: int):
+    """Stopped at ``stop`` and resumed to ``max_steps``: ``full``'s draws, fits and trials."""
+    path = tmp_path / "run.h5"
+    sample_ensembles(gaussian_and_scale, starts, max_steps=stop, backend=path, **settings)
+    resumed = sample_ensembles(
+        gaussian_and_scale, starts, max_steps=max_steps, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, full.chains)
+    again, info = resumed.to_dict()["surrogates"], full.to_dict()["surrogates"]
+    assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
+
+
 def test_fits_that_fail_their_trial_are_never_used_and_a_resume_repeats_the_trials(
     tmp_path, monkeypatch
 ):
@@ -444,15 +456,7 @@ def test_fits_that_fail_their_trial_are_never_used_and_a_resume_repeats_the_tria
         # a trial for each fit that would have been used, scored well (the fits are good)
         assert [t[0] for t in info["trials"]] == [s for s, o in info["fits"] if o == "poor"]
         assert all(0.5 < t[1] <= 1.0 for t in info["trials"])
-    path = tmp_path / "run.h5"
-    sample_ensembles(gaussian_and_scale, starts, max_steps=70, backend=path, **settings)
-    resumed = sample_ensembles(
-        gaussian_and_scale, starts, max_steps=150, backend=path, resume=True, **settings
-    )
-    np.testing.assert_array_equal(resumed.chains, full.chains)
-    again = resumed.to_dict()["surrogates"]
-    info = full.to_dict()["surrogates"]
-    assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
+    _assert_resume_repeats(full, starts, settings, tmp_path, stop=70, max_steps=150)
 
 
 def test_a_settled_surrogate_that_fails_a_later_trial_is_dropped_and_refitted(
@@ -474,14 +478,7 @@ def test_a_settled_surrogate_that_fails_a_later_trial_is_dropped_and_refitted(
     assert [t[0] for t in info[1]["trials"]][-3:] == [240, 270, 300]  # tried at every pilot
     assert "dropped" not in [o for _, o in info[1]["fits"]]
     assert full.burn >= fits[-1][0]
-    path = tmp_path / "run.h5"
-    sample_ensembles(gaussian_and_scale, starts, max_steps=100, backend=path, **settings)
-    resumed = sample_ensembles(
-        gaussian_and_scale, starts, max_steps=300, backend=path, resume=True, **settings
-    )
-    np.testing.assert_array_equal(resumed.chains, full.chains)
-    again = resumed.to_dict()["surrogates"]
-    assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
+    _assert_resume_repeats(full, starts, settings, tmp_path, stop=100, max_steps=300)
 
 
 def test_without_enough_pilot_draws_the_run_goes_on_with_plain_moves():
