@@ -5,6 +5,7 @@ run into the summary the ``fit`` and ``summarize`` commands print (DESIGN §8).
 """
 
 import contextlib
+import functools
 import hashlib
 import json
 import math
@@ -714,6 +715,7 @@ def fit_table(
                 "map_log_post": np.asarray(best.log_post),
                 "walker_starts": walker_starts,
             },
+            redraw=functools.partial(_redraw, post, walkers=walkers, bounds=bounds),
         )
     with stage(progress, "building the run", "(pointwise log likelihood for LOO)"):
         run = _assemble(
@@ -812,6 +814,26 @@ def _warm_walkers(post, walkers: np.ndarray, z_map: np.ndarray) -> np.ndarray:
         rng = np.random.default_rng(0)
         flat[bad] = z_map + 1e-6 * rng.standard_normal((int(bad.sum()), p))
     return flat.reshape(k, w, p)
+
+
+def _redraw(post, z, n: int, rng: np.random.Generator, *, walkers: int, bounds) -> np.ndarray:
+    """Walkers of ``n`` restarted ensembles: the start distribution at the mode nearest ``z``.
+
+    ``z`` (the best draw of the run's best ensemble) is polished into its mode as the MAP is,
+    and the ensembles are drawn around it as at the start
+    (:func:`~bayesbrdf.inference.start.ensemble_starts`; :mod:`bayesbrdf.inference.restarts`).
+    """
+    from bayesbrdf.inference.start import ensemble_starts, find_map
+
+    mode = find_map(
+        post,
+        np.asarray(z)[None],
+        bounds=bounds,
+        n_starts=1,
+        maxiter=POLISH_MAXITER,
+        newton_steps=POLISH_NEWTON_STEPS,
+    )
+    return ensemble_starts(post, mode, n_ensembles=n, n_walkers=walkers, bounds=bounds, rng=rng)
 
 
 def _assemble(

@@ -123,3 +123,35 @@ def test_the_guided_map_start_lies_near_a_synthetic_truth(preset):
     assert start["n_R"] == start["k_R"] == 0.5 and start["alpha"] == reference.alpha
     tabulated = ModelSpec.parse("lambert+tabulated+diffraction")
     assert _guided_start(reference, tabulated, names, draws) is None
+
+
+def test_a_fit_passes_a_restart_draw_at_the_mode_nearest_the_point_it_is_given(
+    table, full, monkeypatch
+):
+    """``redraw`` (bayesbrdf.inference.restarts) polishes its point into a mode and draws
+    ensembles there as the starts were drawn: finite, inside the support, spread around it."""
+    from bayesbrdf.inference import sampling
+
+    seen, real = {}, sampling.sample_ensembles
+
+    def capture(post, starts, **kwargs):
+        seen.update(post=post, starts=starts, **kwargs)
+        return real(post, starts, **kwargs)
+
+    monkeypatch.setattr(sampling, "sample_ensembles", capture)
+    fit_table(table, SPEC, replace(with_quick(FitOptions()), **CHEAP))
+    post, bounds, mode = seen["post"], seen["bounds"], seen["start_record"]["map_z"]
+    away = mode + 0.05 * (bounds[:, 1] - mode).clip(max=1.0)  # off the mode, inside the box
+    drawn = seen["redraw"](away, 3, np.random.default_rng(0))
+    assert drawn.shape == (3, *seen["starts"].shape[1:])
+    flat = drawn.reshape(-1, drawn.shape[-1])
+    assert np.all(np.isfinite(post(flat)))
+    assert np.all((flat > bounds[:, 0]) & (flat < bounds[:, 1]))
+    centres = drawn.mean(axis=1)
+    assert len({tuple(c) for c in np.round(centres, 12)}) == 3  # three independent centres
+    # drawn around the mode the point is polished into (here the MAP), not around the point:
+    # the same generator from the MAP itself gives the same ensembles
+    again = seen["redraw"](mode, 3, np.random.default_rng(0))
+    sd = flat.std(axis=0)
+    assert np.all(np.abs(again - drawn).max(axis=(0, 1)) < 0.1 * sd)
+    assert np.any(np.abs(away - mode) > 10 * sd)  # which the point is not

@@ -13,7 +13,9 @@ How a run goes:
    ensembles make ``pilot`` such steps, then fit a surrogate of the log posterior to them
    (again every ``pilot`` steps until a fit settles, :mod:`bayesbrdf.inference.schedule`),
    and 80 % of the later steps are exact surrogate transitions
-   (:mod:`bayesbrdf.inference.moves`); burn-in ends after the last change of a kernel.
+   (:mod:`bayesbrdf.inference.moves`); burn-in ends after the last change of a kernel. An
+   ensemble stuck where another shows the posterior to have no mass is started again from
+   ``redraw`` (:mod:`bayesbrdf.inference.restarts`).
 3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
    steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
    into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
@@ -79,12 +81,14 @@ from bayesbrdf.inference.moves import (
     TRANSITION_WEIGHT,
     emcee_moves,
 )
+from bayesbrdf.inference.restarts import MAX_RESTARTS, stuck
 from bayesbrdf.inference.schedule import (
     DROPPED,
     FAILED,
     FITTED,
     MIN_TRIAL_ACCEPTANCE,
     POOR,
+    RESTARTED,
     SETTLED,
     SETTLED_SHARE,
     TRIAL_TRANSITIONS,
@@ -624,6 +628,7 @@ def sample_ensembles(
     bounds: np.ndarray | None = None,
     fingerprint: Mapping[str, str] | None = None,
     start_record: Mapping[str, np.ndarray] | None = None,
+    redraw: Callable[[np.ndarray, int, np.random.Generator], np.ndarray] | None = None,
 ) -> SamplingResult:
     """Run K emcee ensembles in chunks until converged or ``max_steps``.
 
@@ -676,6 +681,12 @@ def sample_ensembles(
     start_record : mapping of str to numpy.ndarray, optional
         With a new ``backend``: arrays stored in its ``start`` group (e.g. the MAP), read back
         by :func:`read_start_record` when the run is resumed.
+    redraw : callable, optional
+        ``moves="surrogate"``: ``redraw(z, n, rng)`` gives (n, W, P) new walkers for n
+        ensembles, from the distribution ``starts`` were drawn from re-centred on the mode
+        nearest ``z`` (the best draw of the run's best ensemble); stuck ensembles are started
+        again with them (:mod:`bayesbrdf.inference.restarts`; ``rng`` is seeded by the seed
+        and the step). None: no restarts.
 
     Returns
     -------
@@ -791,8 +802,46 @@ def sample_ensembles(
             _store_surrogate(backends[k], step, used)
         return outcome
 
+    restarted: dict[int, np.ndarray] = {}  # new walkers of ensembles restarted at ``done``
+
+    def restart_stuck(step: int) -> None:
+        """Start again the ensembles stuck where another shows the mass to be negligible."""
+        assert schedule is not None
+        if redraw is None:
+            return
+        q = 3 * pilot // 4
+        window = [
+            (s.get_chain(discard=step - q)[:q], s.get_log_prob(discard=step - q)[:q])
+            for s in samplers
+        ]
+        calm = [not _climbing(lp, n_dim) for _, lp in window]
+        found, reference = stuck(
+            [x.reshape(-1, n_dim) for x, _ in window],
+            [lp.reshape(-1) for _, lp in window],
+            references=[schedule.monitoring(k) and calm[k] for k in range(k_ens)],
+            candidates=[
+                calm[k]
+                and schedule.restarts(k) < MAX_RESTARTS
+                and step - q >= schedule.last_restart(k)
+                for k in range(k_ens)
+            ],
+        )
+        for k in found:
+            schedule.record(k, step, RESTARTED)
+            last_fit[k] = None
+            if transitions[k].surrogate is not None:
+                transitions[k].surrogate = None
+                _store_surrogate(backends[k], step, None)
+        now = [k for k in found if samplers[k].iteration == step]  # replayed: the chain goes on
+        if now:
+            assert reference is not None
+            x, lp = window[reference]
+            centre = x.reshape(-1, n_dim)[np.argmax(lp.reshape(-1))]
+            rng = np.random.default_rng(np.random.SeedSequence([int(seed), 2, int(step)]))
+            restarted.update(zip(now, redraw(centre, len(now), rng), strict=True))
+
     if schedule is not None:  # a resumed run: the fits of the steps it has already made
-        schedule.replay(done, fit)
+        schedule.replay(done, fit, restart_stuck)
 
     def min_burn() -> int:
         return schedule.min_burn if schedule is not None else 0
@@ -817,7 +866,7 @@ def sample_ensembles(
             jobs = {
                 k: functools.partial(
                     sampler.run_mcmc,
-                    starts[k] if sampler.iteration == 0 else None,
+                    starts[k] if sampler.iteration == 0 else restarted.pop(k, None),
                     target - sampler.iteration,
                     progress=False,
                     skip_initial_state_check=True,
@@ -834,8 +883,10 @@ def sample_ensembles(
             if bar is not None:
                 bar.update(target - done)
             done = target
-            for k in schedule.due(done) if schedule is not None else ():
-                fit(k, done)
+            if schedule is not None and done % pilot == 0:
+                for k in schedule.due(done):
+                    fit(k, done)
+                restart_stuck(done)
             if done % chunk and done < max_steps:
                 continue  # a surrogate fit, not a check point
             check = _check(samplers, names, ensemble, min_burn=min_burn(), **thresholds)

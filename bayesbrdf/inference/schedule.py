@@ -52,6 +52,11 @@ the draws up to the last change of any ensemble's kernel (a drop included) are b
 (:attr:`SurrogateSchedule.min_burn`). After it the chain is a homogeneous Markov chain with
 the posterior as its invariant distribution.
 
+An ensemble found stuck where the posterior has no mass (:mod:`bayesbrdf.inference.restarts`)
+is started again: :data:`RESTARTED` is recorded, its walkers are redrawn, and its adaptation
+starts afresh as at the start of the run (its next fit is a first fit, and it has
+:data:`MAX_FITS` fits again). The restart is a change of kernel for the burn-in.
+
 A resumed run rebuilds the schedule by replaying the fits on the stored chain
 (:meth:`SurrogateSchedule.replay`): a fit is a deterministic function of the draws, so the
 resumed run makes the transitions the uninterrupted one made.
@@ -68,6 +73,7 @@ __all__ = [
     "MIN_TRIAL_ACCEPTANCE",
     "OUTCOMES",
     "POOR",
+    "RESTARTED",
     "SETTLED",
     "SETTLED_SHARE",
     "TRIAL_TRANSITIONS",
@@ -76,9 +82,11 @@ __all__ = [
 
 #: Outcomes of a fit: no surrogate; a surrogate; a surrogate that ends the adaptation; a
 #: surrogate that would be used but failed its trial (not used, and the adaptation goes on); a
-#: settled surrogate that failed a later trial (dropped, and the adaptation goes on).
+#: settled surrogate that failed a later trial (dropped, and the adaptation goes on); an
+#: ensemble started again (its walkers redrawn, the adaptation afresh).
 FAILED, FITTED, SETTLED, POOR, DROPPED = "failed", "fitted", "settled", "poor", "dropped"
-OUTCOMES = (FAILED, FITTED, SETTLED, POOR, DROPPED)
+RESTARTED = "restarted"
+OUTCOMES = (FAILED, FITTED, SETTLED, POOR, DROPPED, RESTARTED)
 #: Mean acceptance probability of the trial transitions below which a fit is :data:`POOR`.
 MIN_TRIAL_ACCEPTANCE = 0.05
 #: Transitions per walker in a fit's trial.
@@ -103,8 +111,8 @@ class SurrogateSchedule:
     Attributes
     ----------
     fits : list of list of (int, str)
-        Per ensemble, the ``(step, outcome)`` of every fit made and of every drop (one of
-        :data:`OUTCOMES`).
+        Per ensemble, the ``(step, outcome)`` of every fit made, every drop and every restart
+        (one of :data:`OUTCOMES`).
 
     Examples
     --------
@@ -123,12 +131,12 @@ class SurrogateSchedule:
 
     def adapting(self, k: int) -> bool:
         """Whether ensemble ``k`` still fits surrogates."""
-        made = self.fits[k]
+        made = self._current(k)
         return len(made) < MAX_FITS and not (made and made[-1][1] == SETTLED)
 
     def monitoring(self, k: int) -> bool:
         """Whether ensemble ``k`` samples with a settled fit (tried again at every pilot)."""
-        made = self.fits[k]
+        made = self._current(k)
         return bool(made) and made[-1][1] == SETTLED
 
     def may_settle(self, k: int) -> bool:
@@ -136,17 +144,30 @@ class SurrogateSchedule:
 
         A :data:`POOR` fit succeeded: its box says where the walkers were.
         """
-        return bool(self.fits[k]) and self.fits[k][-1][1] != FAILED
+        made = self._current(k)
+        return bool(made) and made[-1][1] != FAILED
 
     def would_use(self, k: int, outcome: str) -> bool:
         """Whether ensemble ``k`` would sample with a fit of ``outcome`` made next."""
-        return outcome == SETTLED or (outcome == FITTED and not self.fits[k])
+        return outcome == SETTLED or (outcome == FITTED and not self._current(k))
 
     def uses(self, k: int, i: int = -1) -> bool:
-        """Whether ensemble ``k`` samples with its ``i``-th fit (the first, or a settled one)."""
+        """Whether ensemble ``k`` samples with its ``i``-th fit (the first, or a settled one).
+
+        The first fit after a restart counts as a first fit.
+        """
         made = self.fits[k]
         i = i % len(made)
-        return made[i][1] == SETTLED or (i == 0 and made[i][1] == FITTED)
+        first = i == 0 or made[i - 1][1] == RESTARTED
+        return made[i][1] == SETTLED or (first and made[i][1] == FITTED)
+
+    def restarts(self, k: int) -> int:
+        """How often ensemble ``k`` has been started again."""
+        return sum(outcome == RESTARTED for _, outcome in self.fits[k])
+
+    def last_restart(self, k: int) -> int:
+        """The step of ensemble ``k``'s last restart (0 if none)."""
+        return max((s for s, outcome in self.fits[k] if outcome == RESTARTED), default=0)
 
     def due(self, step: int) -> list[int]:
         """The ensembles that fit a surrogate, or try their settled one again, at ``step``."""
@@ -163,6 +184,12 @@ class SurrogateSchedule:
     def _due(self, k: int) -> bool:
         return self.adapting(k) or self.monitoring(k)
 
+    def _current(self, k: int) -> list[tuple[int, str]]:
+        """Ensemble ``k``'s fits since its last restart (all of them if none)."""
+        made = self.fits[k]
+        since = [i for i, (_, outcome) in enumerate(made) if outcome == RESTARTED]
+        return made[since[-1] + 1 :] if since else made
+
     def record(self, k: int, step: int, outcome: str) -> None:
         """Note the outcome of ensemble ``k``'s fit, or the drop of its surrogate, at ``step``."""
         if outcome not in OUTCOMES:
@@ -173,21 +200,31 @@ class SurrogateSchedule:
     def min_burn(self) -> int:
         """The last step at which an ensemble's kernel changed (0 if none did).
 
-        A kernel changes at a fit it uses, and at the first fit it does not use (or a drop)
-        after one it did (back to plain steps).
+        A kernel changes at a fit it uses, at the first fit it does not use (or a drop) after
+        one it did (back to plain steps), and at a restart.
         """
         changed = [
             step
             for k, made in enumerate(self.fits)
-            for i, (step, _) in enumerate(made)
-            if self.uses(k, i) or (i > 0 and self.uses(k, i - 1))
+            for i, (step, outcome) in enumerate(made)
+            if outcome == RESTARTED or self.uses(k, i) or (i > 0 and self.uses(k, i - 1))
         ]
         return max(changed, default=0)
 
-    def replay(self, done: int, fit: Callable[[int, int], object]) -> None:
-        """Make the fits and trials of steps up to ``done`` again; ``fit(k, step)`` each one."""
+    def replay(
+        self,
+        done: int,
+        fit: Callable[[int, int], object],
+        restart: Callable[[int], object] | None = None,
+    ) -> None:
+        """Make the fits, trials and restarts of steps up to ``done`` again.
+
+        ``fit(k, step)`` each fit due, then ``restart(step)`` at every multiple of ``pilot``.
+        """
         step = self.pilot
         while step <= done:
             for k in self.due(step):
                 fit(k, step)
+            if restart is not None:
+                restart(step)
             step += self.pilot

@@ -571,3 +571,63 @@ def test_bad_move_settings():
         sample_ensembles(
             gaussian_and_scale, _starts3(), seed=0, max_steps=100, moves="surrogate", pilot=100
         )
+
+
+TRAP = np.array([12.0, 0.0])
+
+
+def one_mode_and_a_trap(z: np.ndarray) -> np.ndarray:
+    """N(0, I) and, 12 sd away, a narrow mode (sd 0.05) holding e^-40 of the mass."""
+    major = -0.5 * np.sum(z**2, axis=1) - np.log(2 * np.pi)
+    d = z - TRAP
+    minor = -40.0 - 0.5 * np.sum(d**2, axis=1) / 0.05**2 - np.log(2 * np.pi * 0.05**2)
+    return np.logaddexp(major, minor)
+
+
+def _redraw_near(z, n, rng, w=8):
+    """The test's start distribution at ``z``: a centre within 1 sd, walkers in a ball."""
+    centres = z + rng.standard_normal((n, 1, 2))
+    return centres + 1e-3 * rng.standard_normal((n, w, 2))
+
+
+def _trap_starts(w=8, seed=3):
+    rng = np.random.default_rng(seed)
+    centres = np.vstack([rng.standard_normal((3, 2)), TRAP[None]])
+    return centres[:, None, :] + 1e-3 * rng.standard_normal((4, w, 2))
+
+
+def test_an_ensemble_stuck_in_a_trap_is_restarted_and_the_run_samples_the_mode(tmp_path):
+    """Ensemble 3 starts in a narrow mode with e^-40 of the mass, 25 nats below the barrier to
+    the main mode: without restarts it stays there and the run cannot converge."""
+    settings = dict(
+        seed=4, min_ess=2000, moves="surrogate", pilot=30, chunk=60, redraw=_redraw_near
+    )  # fmt: skip
+    starts = _trap_starts()
+    r = sample_ensembles(one_mode_and_a_trap, starts, max_steps=3000, **settings)
+    fits = r.to_dict()["surrogates"]
+    restarts = [[s for s, o in f["fits"] if o == "restarted"] for f in fits]
+    assert restarts[:3] == [[], [], []] and len(restarts[3]) == 1
+    assert r.converged and r.burn >= restarts[3][0]
+    x = r.chains.reshape(-1, 2)
+    assert np.all(x[:, 0] < 6.0)  # no draw left in the trap
+    se = 1.0 / np.sqrt(r.diagnostics["min_ess_bulk"])
+    np.testing.assert_allclose(x.mean(axis=0), 0.0, atol=5 * se)
+    np.testing.assert_allclose(x.std(axis=0), 1.0, atol=0.1)
+    # without restarts the trapped ensemble never leaves
+    plain = {**settings, "redraw": None}
+    kept = sample_ensembles(one_mode_and_a_trap, starts, max_steps=300, **plain)
+    assert not kept.converged
+    assert np.all(kept.chains[kept.ensemble == 3][..., 0] > 11.0)
+    # a run stopped at the restart, or after it, and resumed makes the same draws
+    short = sample_ensembles(one_mode_and_a_trap, starts, max_steps=restarts[3][0] + 300,
+                             **settings)  # fmt: skip
+    for i, stop in enumerate((restarts[3][0], restarts[3][0] + 45)):
+        path = tmp_path / f"run{i}.h5"
+        sample_ensembles(one_mode_and_a_trap, starts, max_steps=stop, backend=path, **settings)
+        resumed = sample_ensembles(
+            one_mode_and_a_trap, starts, max_steps=restarts[3][0] + 300, backend=path,
+            resume=True, **settings,
+        )  # fmt: skip
+        np.testing.assert_array_equal(resumed.chains, short.chains)
+        again, info = resumed.to_dict()["surrogates"], short.to_dict()["surrogates"]
+        assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]

@@ -8,6 +8,7 @@ from bayesbrdf.inference.schedule import (
     FITTED,
     MAX_FITS,
     POOR,
+    RESTARTED,
     SETTLED,
     SurrogateSchedule,
 )
@@ -119,3 +120,38 @@ def test_a_settled_fit_is_tried_at_every_pilot_and_a_failed_trial_restarts_the_f
     assert dropped.min_burn == 40
     last = _run({0: [FAILED] * (MAX_FITS - 2) + [SETTLED, DROPPED]}, n=1)
     assert len(last.fits[0]) == MAX_FITS and last.next_fit(10 * MAX_FITS) is None  # plain steps
+
+
+def test_a_restart_starts_the_adaptation_afresh_and_ends_the_burn_in_no_earlier():
+    s = _run({0: [FITTED, SETTLED], 1: [FITTED, SETTLED]}, until=40)
+    assert s.monitoring(1) and not s.adapting(1)
+    s.record(1, 50, RESTARTED)
+    assert s.restarts(1) == 1 and s.last_restart(1) == 50 and s.restarts(0) == 0
+    assert s.adapting(1) and not s.monitoring(1) and not s.may_settle(1)  # no box to settle in
+    assert s.min_burn == 50 and s.due(60) == [0, 1]
+    assert s.would_use(1, FITTED)  # its first fit after the restart is a first fit
+    s.record(1, 60, FITTED)
+    assert s.uses(1) and s.may_settle(1) and s.min_burn == 60
+    s.record(1, 70, SETTLED)
+    assert s.monitoring(1) and s.min_burn == 70
+    # MAX_FITS counts from the restart: a full set of fits again
+    s.record(0, 80, RESTARTED)
+    for step in range(90, 90 + 10 * (MAX_FITS - 1), 10):
+        s.record(0, step, FAILED)
+    assert s.adapting(0)
+    s.record(0, 90 + 10 * (MAX_FITS - 1), FAILED)
+    assert not s.adapting(0) and s.last_restart(0) == 80
+
+
+def test_a_restart_without_a_fit_in_use_still_changes_the_kernel():
+    s = SurrogateSchedule(10, 1)
+    s.record(0, 10, FAILED)
+    s.record(0, 20, RESTARTED)
+    assert s.min_burn == 20 and s.adapting(0)
+
+
+def test_replay_makes_the_restart_checks_at_every_pilot_after_the_fits():
+    calls = []
+    s = SurrogateSchedule(10, 1)
+    s.replay(35, lambda k, step: calls.append(("fit", k, step)), lambda step: calls.append(step))
+    assert calls == [("fit", 0, 10), 10, ("fit", 0, 20), 20, ("fit", 0, 30), 30]

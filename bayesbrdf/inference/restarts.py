@@ -1,0 +1,140 @@
+"""When an ensemble is stuck where the posterior has no mass, and is started again (DESIGN §6).
+
+Each ensemble starts from its own draw of the overdispersed start distribution
+(:func:`~bayesbrdf.inference.start.ensemble_starts`), so that nested R-hat can tell when the
+ensembles have not mixed. A start can land in the basin of a local mode that holds a negligible
+share of the posterior's mass; the ensemble's walkers then stay there for any practical run
+length, and the run cannot converge however long it is. On nbrdf:chrome (default settings, its
+batch seed 3802030237) the MAP search ended 500 nats of log posterior below the best mode, and
+the four ensembles climbed from it into four local modes, at −24084, −24016, −23926 and −23663,
+where they stayed from step 1600 to 2300 (each within 0.3 nats); the log posterior on the line
+between the lowest and the highest falls to −24574 between them.
+
+The rule, checked at every multiple of ``pilot`` on the last ``3 pilot / 4`` steps of each
+ensemble (the surrogate's window, :mod:`bayesbrdf.inference.schedule`):
+
+- each ensemble's share of the mass is estimated from a Gaussian approximation of its window's
+  draws: over a Gaussian bulk with covariance Σ the mean log posterior is ``log p_max − P/2``,
+  so ``log Z ≈ mean(log p) + P/2 + ½ log det(2π Σ)``;
+- ensemble ``k`` is *stuck* when its log mass is more than :data:`LOG_MASS_GAP` below that of a
+  *reference* ensemble ``j``, and the two are in different places: the 95th percentile of
+  ``k``'s log posterior lies below the median of ``j``'s;
+- ``j`` must sample with a settled surrogate (it has stopped moving), and neither may be
+  climbing (:func:`bayesbrdf.inference.sampling._climbing`'s rule, passed in as ``climbing``):
+  an ensemble on its way up is not stuck.
+
+A stuck ensemble is *restarted*: its walkers are redrawn from the start distribution
+re-centred on the best mode the run has found (the MAP polished from the best draw of the
+reference with the most mass: the same overdispersed Laplace draw of a centre and a ball of
+walkers around it, from a generator seeded by the run's seed and the step), and its
+surrogate's adaptation starts again, at most :data:`MAX_RESTARTS` times per ensemble. The
+draws before the last restart are burn-in, as for a change of kernel. A restarted ensemble is
+an independent draw of the start distribution around the best mode known, so nested R-hat can
+still fail when the ensembles disagree in any other way (slow mixing, modes of comparable mass,
+which the gap leaves alone). It cannot show a mode that no ensemble has found.
+
+Within one mode the estimates of two ensembles differ by far less than the gap: their windows
+hold 2400 draws each (32 walkers, 75 steps), and the log determinant of a sample covariance of
+that many draws in 15 dimensions has an sd well under one nat even when the draws are
+correlated over tens of steps; and the percentile rule alone rules out ensembles whose log
+posteriors overlap.
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["LOG_MASS_GAP", "MAX_RESTARTS", "log_mass", "stuck"]
+
+#: Nats of estimated log mass below a reference ensemble for an ensemble to be stuck.
+LOG_MASS_GAP = 10.0
+#: Restarts of one ensemble at most.
+MAX_RESTARTS = 2
+
+
+def log_mass(x: np.ndarray, lp: np.ndarray) -> float:
+    """Log mass of the region an ensemble's draws cover, by a Gaussian approximation.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        (n, P) draws (walkers and steps pooled).
+    lp : numpy.ndarray
+        (n,) their log posterior.
+
+    Returns
+    -------
+    float
+        ``mean(lp) + P/2 + ½ log det(2π Σ)``, Σ the sample covariance of ``x``; ``-inf`` when
+        Σ is singular or a log posterior is not finite.
+
+    Examples
+    --------
+    A standard normal in 3 dimensions, normalised, has log mass 0:
+
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.standard_normal((20000, 3))
+    >>> lp = -0.5 * (x**2).sum(axis=1) - 1.5 * np.log(2 * np.pi)
+    >>> bool(abs(log_mass(x, lp)) < 0.05)
+    True
+    """
+    if not np.all(np.isfinite(lp)):
+        return -np.inf
+    n_dim = x.shape[1]
+    sign, logdet = np.linalg.slogdet(np.atleast_2d(np.cov(x, rowvar=False)))
+    if sign <= 0:
+        return -np.inf
+    return float(np.mean(lp) + 0.5 * n_dim + 0.5 * (n_dim * np.log(2.0 * np.pi) + logdet))
+
+
+def stuck(
+    x: Sequence[np.ndarray],
+    lp: Sequence[np.ndarray],
+    *,
+    references: Sequence[bool],
+    candidates: Sequence[bool],
+) -> tuple[list[int], int | None]:
+    """The ensembles stuck where another ensemble shows the mass to be negligible.
+
+    Parameters
+    ----------
+    x, lp : sequence of numpy.ndarray
+        Per ensemble, its window's draws (n, P) and their log posterior (n,).
+    references : sequence of bool
+        Per ensemble, whether it may serve as the reference (settled and not climbing).
+    candidates : sequence of bool
+        Per ensemble, whether it may be restarted (restarts left, its window after its last
+        restart, not climbing).
+
+    Returns
+    -------
+    stuck : list of int
+        The stuck ensembles (module docstring), in order.
+    reference : int or None
+        The reference with the most mass (None when none qualifies).
+
+    Examples
+    --------
+    Two ensembles in a unit Gaussian and one in a narrow basin 400 nats lower:
+
+    >>> rng = np.random.default_rng(1)
+    >>> xs = [rng.standard_normal((2000, 2)) for _ in range(2)] + [
+    ...     0.01 * rng.standard_normal((2000, 2))]
+    >>> lps = [-0.5 * (v**2).sum(axis=1) for v in xs[:2]] + [
+    ...     -400 - 0.5 * ((xs[2] / 0.01) ** 2).sum(axis=1)]
+    >>> found, reference = stuck(xs, lps, references=[True] * 3, candidates=[True] * 3)
+    >>> found, reference in (0, 1)
+    ([2], True)
+    """
+    mass = [log_mass(xk, lk) for xk, lk in zip(x, lp, strict=True)]
+    refs = [j for j, ok in enumerate(references) if ok and np.isfinite(mass[j])]
+    out = []
+    for k, ok in enumerate(candidates):
+        if not ok:
+            continue
+        high = np.quantile(lp[k], 0.95) if np.all(np.isfinite(lp[k])) else -np.inf
+        if any(
+            j != k and mass[k] < mass[j] - LOG_MASS_GAP and high < np.median(lp[j]) for j in refs
+        ):
+            out.append(k)
+    return out, max(refs, key=lambda j: mass[j], default=None)
