@@ -22,10 +22,11 @@ How a run goes:
    chain is bitwise what its ensemble gives alone); then, on all K·W walkers pooled:
 
    - τ = integrated autocorrelation time per parameter, measured on the second half of the
-     chain (less affected by the start); τ_max = max τ.
-   - burn-in = ceil(5 τ_max) steps; thin = max(1, floor(τ_min / 2)). When the chain is not
-     longer than the burn-in plus 4 thinned draws, burn-in falls back to half the chain and
-     the run cannot be converged.
+     chain (less affected by the start), or after the last change of a kernel when that is
+     later; τ_max = max τ.
+   - burn-in = ceil(5 τ_max) steps, and at least up to the last change of a kernel;
+     thin = max(1, floor(τ_min / 2)). When the chain is not longer than the burn-in plus 4
+     thinned draws, burn-in falls back to half the chain and the run cannot be converged.
    - converged when nested R-hat (ensembles as superchains, walkers as chains) <=
      ``max_nested_rhat`` and bulk ESS (all walkers pooled, post burn-in) >= ``min_ess`` for
      every parameter (:func:`bayesbrdf.inference.diagnostics.convergence`).
@@ -595,7 +596,10 @@ def _check(
     n = min(s.iteration for s in samplers)
     x = np.concatenate([s.get_chain()[:n] for s in samplers], axis=1)  # (n, K·W, P)
     lp = np.concatenate([s.get_log_prob()[:n] for s in samplers], axis=1)  # (n, K·W)
-    tau = integrated_time(x[n // 2 :])
+    # τ of the kernel in use: on the second half, or after the last change of a kernel (or a
+    # restart) if that is later; on nbrdf:chrome the chain before its last restart at step
+    # 1600 held jumps of hundreds of nats between modes, and τ from steps 900-1800 was 116.
+    tau = integrated_time(x[max(n // 2, min_burn) :] if n - min_burn >= 2 else x[n // 2 :])
     tau_max, tau_min = float(np.max(tau)), float(np.min(tau))
     burn = max(math.ceil(5 * tau_max), min_burn) if math.isfinite(tau_max) else n
     thin = max(1, int(tau_min // 2)) if math.isfinite(tau_min) else 1
