@@ -40,8 +40,11 @@ refits against three full fits, so the speed target of issue #20 (K-fold at most
 holds while a fold mixes within about a fifteenth of a full fit. On a real reconstruction a
 tenth was not enough (gold-metallic-paint2: worst fold nested R-hat 1.02–2.3 after a tenth of
 the full fits' steps), hence the chunks; a fold that has not mixed after n steps makes the
-estimate unreliable (``cv-unreliable``). Folds take DE + stretch moves whatever the full
-fit's: their walkers are already spread, and a surrogate's pilot would cost more than it saves.
+estimate unreliable (``cv-unreliable``). When the full fit sampled with surrogates, a fold
+samples with them from its first step (warm kernels, each tried on the fold's starting walkers
+and again at every pilot, :func:`~bayesbrdf.inference.sampling.sample_ensembles`): the fold's
+posterior differs from the full one by a tenth of the cells, so the full fit's quadratic still
+proposes well, and the fold needs no pilot. Otherwise folds take DE + stretch moves.
 
 References
 ----------
@@ -62,6 +65,7 @@ import numpy as np
 from bayesbrdf.core.errors import BadInput, WorkFailed
 from bayesbrdf.core.table import N_THETA_D, N_THETA_H, BRDFTable
 from bayesbrdf.fitting import FitOptions, FitOutput, fit_table
+from bayesbrdf.inference.moves import DEFAULT_PILOT
 
 __all__ = [
     "BLOCK_SHAPE",
@@ -237,9 +241,10 @@ def fold_options(
 
     The chunk is ``ceil(fold_steps · n)`` steps (at least the full fit's chunk, at most its
     cap), n the full fit's steps; the fold stops at the first chunk whose nested R-hat is at
-    most :data:`FOLD_MAX_RHAT` (no ESS rule) or after ``max(n, chunk)`` steps; DE + stretch
-    moves (a fold starts from spread walkers; the surrogate's pilot would cost more than it
-    saves); no backend or bar.
+    most :data:`FOLD_MAX_RHAT` (no ESS rule) or after ``max(n, chunk)`` steps; no backend or
+    bar. Moves: when the full fit ended with surrogates, surrogate moves with those as warm
+    kernels (each tried on the fold's starting walkers first; no pilot); otherwise DE +
+    stretch (a fold starts from spread walkers, and a pilot would cost more than it saves).
 
     Parameters
     ----------
@@ -257,10 +262,11 @@ def fold_options(
     n_full = int(run_info(full.run)["sampling"]["n_steps"])
     chunk = max(min(options.chunk, options.max_steps), math.ceil(fold_steps * n_full))
     chunk = min(chunk, options.max_steps)
+    max_steps = min(options.max_steps, max(n_full, chunk))
+    warm = any(s is not None for s in full.final_surrogates) and max_steps > DEFAULT_PILOT
     return replace(
-        options, max_steps=min(options.max_steps, max(n_full, chunk)), chunk=chunk,
-        min_ess=1.0, max_nested_rhat=FOLD_MAX_RHAT, moves="de-stretch", backend=None,
-        resume=False, progress=False,
+        options, max_steps=max_steps, chunk=chunk, min_ess=1.0, max_nested_rhat=FOLD_MAX_RHAT,
+        moves="surrogate" if warm else "de-stretch", backend=None, resume=False, progress=False,
     )  # fmt: skip
 
 

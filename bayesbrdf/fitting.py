@@ -395,6 +395,9 @@ class FitOutput:
         (P,) the MAP in sampler coordinates.
     final_walkers : numpy.ndarray or None
         (K, W, P) the ensembles' last walkers in sampler coordinates: a warm start for a refit.
+    final_surrogates : tuple
+        The surrogate each ensemble sampled with at the end (``moves="surrogate"``; None for
+        plain steps; empty for other moves): a refit's warm kernels.
     """
 
     run: "xarray.DataTree"
@@ -406,6 +409,7 @@ class FitOutput:
     heldout: np.ndarray | None = None
     map_z: np.ndarray | None = None
     final_walkers: np.ndarray | None = None
+    final_surrogates: tuple = ()
     _scoring: LogPosterior | None = field(default=None, repr=False)
     _obs: np.ndarray | None = field(default=None, repr=False)
 
@@ -716,6 +720,7 @@ def fit_table(
                 "walker_starts": walker_starts,
             },
             redraw=functools.partial(_redraw, post, walkers=walkers, bounds=bounds),
+            surrogates=_warm_surrogates(warm, options),
         )
     with stage(progress, "building the run", "(pointwise log likelihood for LOO)"):
         run = _assemble(
@@ -748,6 +753,7 @@ def fit_table(
         heldout=heldout,
         map_z=best.z,
         final_walkers=result.chains[:, -1].reshape(shape),
+        final_surrogates=result.surrogates,
         _scoring=LogPosterior(
             plan,
             priors,
@@ -814,6 +820,13 @@ def _warm_walkers(post, walkers: np.ndarray, z_map: np.ndarray) -> np.ndarray:
         rng = np.random.default_rng(0)
         flat[bad] = z_map + 1e-6 * rng.standard_normal((int(bad.sum()), p))
     return flat.reshape(k, w, p)
+
+
+def _warm_surrogates(warm: "FitOutput | None", options: FitOptions) -> tuple | None:
+    """A warm start's surrogates, for a refit with surrogate moves and no backend; else None."""
+    if warm is None or options.moves != "surrogate" or options.backend is not None:
+        return None
+    return warm.final_surrogates if any(s is not None for s in warm.final_surrogates) else None
 
 
 def _redraw(post, z, n: int, rng: np.random.Generator, *, walkers: int, bounds) -> np.ndarray:

@@ -122,7 +122,8 @@ def _fake_full(n_draws=40, seed=0):
             "log_likelihood": xr.Dataset({"y": (("chain", "draw", "obs"), ll)}),
         }
     )
-    return SimpleNamespace(run=run, spec="spec", obs_cells=lambda: obs.copy()), ll
+    fake = SimpleNamespace(run=run, spec="spec", obs_cells=lambda: obs.copy(), final_surrogates=())
+    return fake, ll
 
 
 def test_kfold_folds_are_whole_blocks_and_elpd_is_the_direct_one(monkeypatch):
@@ -199,9 +200,14 @@ def test_fold_options():
     assert (o.max_steps, o.chunk) == (400, math.ceil(cv.FOLD_STEPS * 400))
     o = cv.fold_options(FitOptions(max_steps=6000, chunk=10), full, fold_steps=0.5)
     assert (o.max_steps, o.chunk) == (400, 200)
-    # judged by nested R-hat alone, with plain moves, whatever the full fit's
+    # judged by nested R-hat alone; plain moves unless the full fit ended with surrogates
     o = cv.fold_options(FitOptions(moves="surrogate"), full)
     assert (o.max_nested_rhat, o.min_ess, o.moves) == (cv.FOLD_MAX_RHAT, 1.0, "de-stretch")
+    full.final_surrogates = (None, "a surrogate")
+    assert cv.fold_options(FitOptions(), full).moves == "surrogate"
+    assert cv.fold_options(FitOptions(max_steps=100, chunk=100), full).moves == "de-stretch"
+    full.final_surrogates = (None, None)
+    assert cv.fold_options(FitOptions(), full).moves == "de-stretch"
     o = cv.fold_options(FitOptions(max_steps=60, chunk=60), full)
     assert (o.max_steps, o.chunk) == (60, 60)  # never more than the full fit's cap
     with pytest.raises(BadInput, match="fold_steps"):

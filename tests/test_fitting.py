@@ -155,3 +155,18 @@ def test_a_fit_passes_a_restart_draw_at_the_mode_nearest_the_point_it_is_given(
     sd = flat.std(axis=0)
     assert np.all(np.abs(again - drawn).max(axis=(0, 1)) < 0.1 * sd)
     assert np.any(np.abs(away - mode) > 10 * sd)  # which the point is not
+
+
+def test_a_refit_takes_its_warm_start_s_surrogates_only_with_surrogate_moves_and_no_backend():
+    from types import SimpleNamespace
+
+    from bayesbrdf.fitting import _warm_surrogates
+
+    warm = SimpleNamespace(final_surrogates=(None, "s1"))
+    surrogate = FitOptions(moves="surrogate")
+    assert _warm_surrogates(warm, surrogate) == (None, "s1")
+    assert _warm_surrogates(None, surrogate) is None
+    assert _warm_surrogates(warm, FitOptions(moves="de-stretch")) is None
+    assert _warm_surrogates(warm, replace(surrogate, backend="b.h5")) is None
+    assert _warm_surrogates(SimpleNamespace(final_surrogates=(None, None)), surrogate) is None
+    assert _warm_surrogates(SimpleNamespace(final_surrogates=()), surrogate) is None

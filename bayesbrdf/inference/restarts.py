@@ -8,7 +8,10 @@ length, and the run cannot converge however long it is. On nbrdf:chrome (default
 batch seed 3802030237) the MAP search ended 500 nats of log posterior below the best mode, and
 the four ensembles climbed from it into four local modes, at −24084, −24016, −23926 and −23663,
 where they stayed from step 1600 to 2300 (each within 0.3 nats); the log posterior on the line
-between the lowest and the highest falls to −24574 between them.
+between the lowest and the highest falls to −24574 between them. With restarts (ensemble 0 at
+step 900, then 1 and 3 at 1400 and 2 at 1600, each around the best mode known then) all four
+reached a mode at −23610 that none had found alone, and the run converged in 2100 steps
+(nested R-hat ≤ 1.006, bulk ESS 1387).
 
 The rule, checked at every multiple of ``pilot`` on the last ``3 pilot / 4`` steps of each
 ensemble (the surrogate's window, :mod:`bayesbrdf.inference.schedule`):

@@ -155,6 +155,10 @@ class SamplingResult:
         Parameter names (``p0``, ``p1``, ... when none were given).
     seed : int
         The seed.
+    surrogates : tuple of QuadraticSurrogate or None
+        ``moves="surrogate"``: the surrogate each ensemble samples with at the end (None:
+        plain steps); empty otherwise. A warm start for a refit (``sample_ensembles(
+        surrogates=)``).
     """
 
     chains: np.ndarray
@@ -171,6 +175,7 @@ class SamplingResult:
     names: tuple[str, ...] = ()
     seed: int = 0
     settings: dict = field(default_factory=dict)
+    surrogates: tuple = ()
 
     def to_dict(self) -> dict:
         """Everything but the draws, JSON-ready, for provenance and summaries."""
@@ -527,18 +532,19 @@ def _climbing(lp: np.ndarray, n_dim: int) -> bool:
     return bool(lp[-q:].mean() - lp[:q].mean() > np.sqrt(n_dim / 2.0))
 
 
-def _trial(move, sampler, step: int, surrogate, log_prob, seed: int, k: int) -> float:
+def _trial(move, sampler, step: int, surrogate, log_prob, seed: int, k: int, state=None) -> float:
     """The trial acceptance of ``surrogate`` from ensemble ``k``'s walkers at ``step``.
 
     See :mod:`bayesbrdf.inference.schedule`; the generator is seeded by ``(seed, k, step)``,
-    so a resumed run's replay of the fit repeats the trial.
+    so a resumed run's replay of the fit repeats the trial. ``state``: the walkers'
+    (coordinates, log posterior) when the sampler has no chain yet (step 0).
     """
-    coords = sampler.get_chain(discard=step - 1)[0]  # the walkers at ``step`` only
-    lp = sampler.get_log_prob(discard=step - 1)[0]
+    if state is None:  # the walkers at ``step`` only
+        state = (sampler.get_chain(discard=step - 1)[0], sampler.get_log_prob(discard=step - 1)[0])
     random = np.random.RandomState(np.random.MT19937(np.random.SeedSequence([seed, k, step])))
     kept, move.surrogate = move.surrogate, surrogate
     try:
-        return move.trial_acceptance(coords, lp, log_prob, random, TRIAL_TRANSITIONS)
+        return move.trial_acceptance(*state, log_prob, random, TRIAL_TRANSITIONS)
     finally:
         move.surrogate = kept
 
@@ -633,6 +639,7 @@ def sample_ensembles(
     fingerprint: Mapping[str, str] | None = None,
     start_record: Mapping[str, np.ndarray] | None = None,
     redraw: Callable[[np.ndarray, int, np.random.Generator], np.ndarray] | None = None,
+    surrogates: Sequence[QuadraticSurrogate | None] | None = None,
 ) -> SamplingResult:
     """Run K emcee ensembles in chunks until converged or ``max_steps``.
 
@@ -691,6 +698,11 @@ def sample_ensembles(
         nearest ``z`` (the best draw of the run's best ensemble); stuck ensembles are started
         again with them (:mod:`bayesbrdf.inference.restarts`; ``rng`` is seeded by the seed
         and the step). None: no restarts.
+    surrogates : sequence of QuadraticSurrogate or None, optional
+        ``moves="surrogate"``, without a backend: a warm kernel per ensemble (e.g. the
+        surrogates of a fit to nearly the same data, :attr:`SamplingResult.surrogates`). Each
+        is tried on the starting walkers; one that passes is used from step 0 as a settled fit
+        (tried again at every pilot, dropped when it fails), so the ensemble skips the pilot.
 
     Returns
     -------
@@ -730,6 +742,10 @@ def sample_ensembles(
     surrogate = moves == "surrogate"
     if surrogate and not 4 <= pilot < max_steps:
         raise BadInput(f"pilot must be >= 4 and below max_steps = {max_steps}, got {pilot}")
+    if surrogates is not None and not (surrogate and backend is None):
+        raise BadInput("warm surrogates need moves='surrogate' and no backend")
+    if surrogates is not None and len(surrogates) != k_ens:
+        raise BadInput(f"{len(surrogates)} warm surrogates for {k_ens} ensembles")
 
     checked = _checked(log_prob)
     together = Lockstep(checked)
@@ -776,8 +792,8 @@ def sample_ensembles(
 
     trials: list[list[list]] = [[] for _ in range(k_ens)]
 
-    def passes_trial(k: int, step: int, surrogate: QuadraticSurrogate | None) -> bool:
-        acceptance = _trial(transitions[k], samplers[k], step, surrogate, checked, seed, k)
+    def passes_trial(k: int, step: int, surrogate: QuadraticSurrogate | None, state=None) -> bool:
+        acceptance = _trial(transitions[k], samplers[k], step, surrogate, checked, seed, k, state)
         trials[k].append([int(step), acceptance])
         return acceptance >= MIN_TRIAL_ACCEPTANCE
 
@@ -846,6 +862,11 @@ def sample_ensembles(
 
     if schedule is not None:  # a resumed run: the fits of the steps it has already made
         schedule.replay(done, fit, restart_stuck)
+    for k, warm in enumerate(surrogates or ()):  # warm kernels, tried before they are used
+        assert schedule is not None
+        if warm is not None and passes_trial(k, 0, warm, (starts[k], checked(starts[k]))):
+            schedule.record(k, 0, SETTLED)
+            last_fit[k] = transitions[k].surrogate = warm
 
     def min_burn() -> int:
         return schedule.min_burn if schedule is not None else 0
@@ -932,6 +953,7 @@ def sample_ensembles(
             for k, m in enumerate(transitions)
         ]
     return SamplingResult(
+        surrogates=tuple(m.surrogate for m in transitions) if schedule is not None else (),
         chains=check.chains,
         lp=check.lp,
         ensemble=ensemble,

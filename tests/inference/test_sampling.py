@@ -631,3 +631,44 @@ def test_an_ensemble_stuck_in_a_trap_is_restarted_and_the_run_samples_the_mode(t
         np.testing.assert_array_equal(resumed.chains, short.chains)
         again, info = resumed.to_dict()["surrogates"], short.to_dict()["surrogates"]
         assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
+
+
+def test_warm_surrogates_are_tried_on_the_starts_and_a_good_one_is_used_from_step_0(tmp_path):
+    """A refit's warm kernels (a fold of K-fold CV): the earlier run's surrogate is used from
+    the first step; one moved far from the posterior fails its trial and the ensemble fits its
+    own after the pilot; the draws are the target's either way."""
+    from dataclasses import replace
+
+    settings = dict(seed=8, moves="surrogate", pilot=30, noise=(2, 0.0))
+    first = sample_ensembles(
+        gaussian_and_scale, _starts3(k=2, w=8), max_steps=150, chunk=50, min_ess=1e9, **settings
+    )
+    assert len(first.surrogates) == 2 and all(s is not None for s in first.surrogates)
+    good, sur = first.surrogates
+    shift = 50.0 * np.array([1.0, 1.0, 0.0])
+    bad = replace(sur, mean=sur.mean + shift, low=sur.low + shift, high=sur.high + shift)
+    walkers = first.chains[:, -1].reshape(2, 8, 3)
+    warm = sample_ensembles(
+        gaussian_and_scale, walkers, max_steps=3000, chunk=100, min_ess=2000,
+        surrogates=(good, bad), **settings,
+    )  # fmt: skip
+    info = warm.to_dict()["surrogates"]
+    assert info[0]["fits"][0] == [0, "settled"] and info[0]["trials"][0][0] == 0
+    assert info[0]["trials"][0][1] > 0.3 and info[0]["transition_acceptance"] > 0.3
+    assert info[1]["trials"][0][0] == 0 and info[1]["trials"][0][1] < 0.05
+    assert info[1]["fits"][0][0] == 30  # not used: it fitted its own after the pilot
+    assert warm.converged
+    x = warm.chains.reshape(-1, 3)
+    se = np.sqrt(np.diag(COV) / warm.diagnostics["min_ess_bulk"])
+    np.testing.assert_array_less(np.abs(x[:, :2].mean(axis=0) - MEAN), 5 * se)
+    np.testing.assert_allclose(x[:, :2].std(axis=0), np.sqrt(np.diag(COV)), rtol=0.1)
+    np.testing.assert_allclose(np.exp(x[:, 2]).mean(), TAU_S * np.sqrt(2 / np.pi), rtol=0.1)
+    # refused: with a backend (a resume could not rebuild them), the wrong count, other moves
+    for bad_settings in (
+        dict(settings, backend=tmp_path / "b.h5"),
+        dict(settings, surrogates=(good,)),
+        dict(settings, moves="de-stretch"),
+    ):
+        kwargs = {"surrogates": (good, None), **bad_settings}
+        with pytest.raises(BadInput):
+            sample_ensembles(gaussian_and_scale, walkers, max_steps=100, **kwargs)
