@@ -92,6 +92,8 @@ DEFAULT_K = 10
 #: A fold samples in chunks of this share of the full fit's steps (at least one
 #: convergence-check chunk), until its chains mix or it has made as many steps as the full fit.
 FOLD_STEPS = 0.1
+#: The shortest chunk of a fold with warm surrogates (their transitions mix in a few steps).
+WARM_MIN_CHUNK = 20
 #: A fold's chains count as mixed when their worst nested R-hat is at most this.
 FOLD_MAX_RHAT = 1.05
 
@@ -239,12 +241,13 @@ def fold_options(
 ) -> FitOptions:
     """The settings of a fold's refit: chunks of a share of the full fit's steps until mixed.
 
-    The chunk is ``ceil(fold_steps · n)`` steps (at least the full fit's chunk, at most its
-    cap), n the full fit's steps; the fold stops at the first chunk whose nested R-hat is at
-    most :data:`FOLD_MAX_RHAT` (no ESS rule) or after ``max(n, chunk)`` steps; no backend or
-    bar. Moves: when the full fit ended with surrogates, surrogate moves with those as warm
-    kernels (each tried on the fold's starting walkers first; no pilot); otherwise DE +
-    stretch (a fold starts from spread walkers, and a pilot would cost more than it saves).
+    The chunk is ``ceil(fold_steps · n)`` steps (at least the full fit's chunk, or
+    :data:`WARM_MIN_CHUNK` with warm surrogates; at most its cap), n the full fit's steps;
+    the fold stops at the first chunk whose nested R-hat is at most :data:`FOLD_MAX_RHAT` (no
+    ESS rule) or after ``max(n, chunk)`` steps; no backend or bar. Moves: when the full fit
+    ended with surrogates, surrogate moves with those as warm kernels (each tried on the fold's
+    starting walkers first; no pilot); otherwise DE + stretch (a fold starts from spread
+    walkers, and a pilot would cost more than it saves).
 
     Parameters
     ----------
@@ -260,10 +263,11 @@ def fold_options(
     if not 0.0 < fold_steps <= 1.0:
         raise BadInput(f"fold_steps={fold_steps!r}: must be in (0, 1]")
     n_full = int(run_info(full.run)["sampling"]["n_steps"])
-    chunk = max(min(options.chunk, options.max_steps), math.ceil(fold_steps * n_full))
-    chunk = min(chunk, options.max_steps)
+    warm = any(s is not None for s in full.final_surrogates)
+    floor = WARM_MIN_CHUNK if warm else options.chunk
+    chunk = min(max(floor, math.ceil(fold_steps * n_full)), options.max_steps)
     max_steps = min(options.max_steps, max(n_full, chunk))
-    warm = any(s is not None for s in full.final_surrogates) and max_steps > DEFAULT_PILOT
+    warm = warm and max_steps > DEFAULT_PILOT
     return replace(
         options, max_steps=max_steps, chunk=chunk, min_ess=1.0, max_nested_rhat=FOLD_MAX_RHAT,
         moves="surrogate" if warm else "de-stretch", backend=None, resume=False, progress=False,

@@ -204,7 +204,10 @@ def test_fold_options():
     o = cv.fold_options(FitOptions(moves="surrogate"), full)
     assert (o.max_nested_rhat, o.min_ess, o.moves) == (cv.FOLD_MAX_RHAT, 1.0, "de-stretch")
     full.final_surrogates = (None, "a surrogate")
-    assert cv.fold_options(FitOptions(), full).moves == "surrogate"
+    o = cv.fold_options(FitOptions(chunk=100), full)  # warm kernels mix in a few steps
+    assert (o.moves, o.chunk, o.max_steps) == ("surrogate", math.ceil(cv.FOLD_STEPS * 400), 400)
+    o = cv.fold_options(FitOptions(chunk=100), full, fold_steps=0.01)
+    assert o.chunk == cv.WARM_MIN_CHUNK
     assert cv.fold_options(FitOptions(max_steps=100, chunk=100), full).moves == "de-stretch"
     full.final_surrogates = (None, None)
     assert cv.fold_options(FitOptions(), full).moves == "de-stretch"
