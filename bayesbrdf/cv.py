@@ -42,9 +42,15 @@ tenth was not enough (gold-metallic-paint2: worst fold nested R-hat 1.02–2.3 a
 the full fits' steps), hence the chunks; a fold that has not mixed after n steps makes the
 estimate unreliable (``cv-unreliable``). When the full fit sampled with surrogates, a fold
 samples with them from its first step (warm kernels, each tried on the fold's starting walkers
-and again at every pilot, :func:`~bayesbrdf.inference.sampling.sample_ensembles`): the fold's
-posterior differs from the full one by a tenth of the cells, so the full fit's quadratic still
-proposes well, and the fold needs no pilot. Otherwise folds take DE + stretch moves.
+and again at every pilot, :func:`~bayesbrdf.inference.sampling.sample_ensembles`), in chunks of
+at least :data:`WARM_MIN_CHUNK` steps. On synthetic:metal-diffraction the full fit's
+surrogates accept 0.72–0.82 of a fold's transitions and the fold's nested R-hat is 1.002–1.003
+after 100 steps (1.013–1.029 with DE + stretch). On nbrdf:alum-bronze (σ0 0.34 in log ρ) they
+pass the trial at step 0 (0.26–0.52) and fail it at step 100 (≤ 0.03): a tenth of the cells
+moves that posterior beyond the quadratic, and the fold fits its own. There, 10 warm folds
+took 501 s and all mixed (worst nested R-hat 1.019), against 466 s with DE + stretch and one
+fold unmixed (1.24), side by side on 1910502. Without surrogates in the full fit, folds take
+DE + stretch moves.
 
 References
 ----------
