@@ -10,8 +10,8 @@ the four ensembles climbed from it into four local modes, at −24084, −24016,
 where they stayed from step 1600 to 2300 (each within 0.3 nats); the log posterior on the line
 between the lowest and the highest falls to −24574 between them. With restarts (ensemble 0 at
 step 900, then 1 and 3 at 1400 and 2 at 1600, each around the best mode known then) all four
-reached a mode at −23610 that none had found alone, and the run converged in 2100 steps
-(nested R-hat ≤ 1.006, bulk ESS 1387).
+reached a mode at −23610 that none had found alone, and the run converged in 2200 steps
+(nested R-hat 1.0077, bulk ESS 567; results/nbrdf_convergence.csv).
 
 The rule, checked at every multiple of ``pilot`` on the last ``3 pilot / 4`` steps of each
 ensemble (the surrogate's window, :mod:`bayesbrdf.inference.schedule`):
