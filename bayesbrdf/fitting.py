@@ -836,16 +836,9 @@ def _redraw(post, z, n: int, rng: np.random.Generator, *, walkers: int, bounds) 
     and the ensembles are drawn around it as at the start
     (:func:`~bayesbrdf.inference.start.ensemble_starts`; :mod:`bayesbrdf.inference.restarts`).
     """
-    from bayesbrdf.inference.start import ensemble_starts, find_map
+    from bayesbrdf.inference.start import ensemble_starts
 
-    mode = find_map(
-        post,
-        np.asarray(z)[None],
-        bounds=bounds,
-        n_starts=1,
-        maxiter=POLISH_MAXITER,
-        newton_steps=POLISH_NEWTON_STEPS,
-    )
+    mode = _polish_point(post, z, bounds)
     return ensemble_starts(post, mode, n_ensembles=n, n_walkers=walkers, bounds=bounds, rng=rng)
 
 
@@ -974,22 +967,24 @@ def _polish(post: LogPosterior, found, bounds: np.ndarray):
     seed the likelihood's best optimum (α = 0.20, the lobe nearly off) is 285 nats above the
     one at α = 0.008, and 4400 nats below it once the derivative test's term is added.
     """
-    from bayesbrdf.inference.start import find_map
-
     values = post(found.optima)
     top = np.argsort(-np.where(np.isfinite(values), values, -np.inf))[:N_POLISHED]
-    polished = [
-        find_map(
-            post,
-            found.optima[i][None],
-            bounds=bounds,
-            n_starts=1,
-            maxiter=POLISH_MAXITER,
-            newton_steps=POLISH_NEWTON_STEPS,
-        )
-        for i in top
-    ]
+    polished = [_polish_point(post, found.optima[i], bounds) for i in top]
     return max(polished, key=lambda r: r.log_post)
+
+
+def _polish_point(post: LogPosterior, z: np.ndarray, bounds: np.ndarray):
+    """The mode nearest ``z``: one L-BFGS-B start with the polish's larger caps, then Newton."""
+    from bayesbrdf.inference.start import find_map
+
+    return find_map(
+        post,
+        np.asarray(z)[None],
+        bounds=bounds,
+        n_starts=1,
+        maxiter=POLISH_MAXITER,
+        newton_steps=POLISH_NEWTON_STEPS,
+    )
 
 
 def _guided_start(
