@@ -24,19 +24,27 @@ exponential   mu, low (default 0)          exp(-(x - low) / mu) / mu on [low, in
 ``truncnormal`` bounds may be infinite (TOML ``inf``, ``-inf``); all other bounds must be finite.
 ``exponential`` (mean ``mu``, shifted by ``low``) exists for Student-t's ``nu``.
 
-Sampling coordinates. The sampler works in coordinates ``z`` where scales and amplitudes are
-logarithmic and bounded intervals keep their natural value:
+Sampling coordinates. The sampler works in unbounded coordinates ``z`` (DESIGN §6), as Stan
+does, so that no walker, optimiser or surrogate meets a wall of the support:
 
-- ``log``: ``x = shift + exp(z)``. Used by ``loguniform`` (shift 0) and by every prior whose
-  support is ``[low, inf)`` (``halfnormal``, ``exponential``, half-bounded ``truncnormal``;
-  shift = ``low``).
-- ``identity``: ``z = x``. Used by bounded intervals (``uniform``: kd, F0, c, eta, n, k; bounded
-  ``truncnormal``) and by ``normal``.
+- ``logit`` for a bounded support ``[low, high]``: ``x = low + (high − low) expit(z)``, or for a
+  ``loguniform`` prior the same in ``log x``, ``x = low (high/low)^expit(z)``. Used by every
+  bounded prior (``uniform``: kd, F0, c, eta, n, k; ``loguniform``: alpha, ks, psd_A, psd_b;
+  bounded ``truncnormal``). A posterior piled against a bound (F0 → 0 where the lobe is weak,
+  psd_A at its floor when the lobe is off) is then an exponential tail in ``z`` instead of a
+  density that rises up to a wall, which stretch moves overshoot and a quadratic surrogate
+  cannot follow.
+- ``log``: ``x = shift + exp(z)``, for a support ``[low, inf)`` (``halfnormal``,
+  ``exponential``, half-bounded ``truncnormal``; shift = ``low``).
+- ``identity``: ``z = x``, for ``normal``, the ``rw2`` coefficients and a support
+  ``(−inf, high]``.
 
 :meth:`PriorSet.log_prior` returns the log density of ``z``, i.e. the prior of ``x`` plus the
-log-Jacobian ``log |dx/dz|`` (= ``z`` for log coordinates), so that sampling ``z`` from it gives
-``x`` distributed as the prior. It is ``-inf`` outside the support and never NaN, also for NaN or
-infinite input.
+log-Jacobian ``log |dx/dz|`` (= ``z`` for log coordinates; ``log (high − low) + log expit(z) +
+log expit(−z)``, plus ``log x`` on the log scale, for logit coordinates), so that sampling ``z``
+from it gives ``x`` distributed as the prior. It is ``-inf`` for NaN or infinite ``z`` and
+outside the support, and never NaN. A value exactly on a bound maps to a ``z`` within
+:data:`LOGIT_EDGE` of the interval's end (``|z| ≈ 27.6``), so that a start on a bound is usable.
 
 Default priors (DESIGN §6; wavelength ratios and ``nu`` are this module's choice):
 
@@ -84,6 +92,7 @@ NDF_PRIOR_SCALE = 3.0
 
 __all__ = [
     "DEFAULT_NU",
+    "LOGIT_EDGE",
     "KINDS",
     "PARAMETER_NAMES",
     "Prior",
@@ -94,6 +103,8 @@ __all__ = [
 
 #: The Student-t degrees of freedom when ``nu`` is not sampled.
 DEFAULT_NU = 4.0
+#: A value on a bound of a logit coordinate maps to this fraction of the interval inside it.
+LOGIT_EDGE = 1e-12
 
 #: Prior kinds and their (required, optional) keys.
 _KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -291,28 +302,27 @@ class Prior:
 
     @property
     def coordinate(self) -> str:
-        """Sampling coordinate: ``"log"`` (``x = shift + exp(z)``) or ``"identity"``."""
+        """Sampling coordinate: ``"logit"``, ``"log"`` or ``"identity"`` (module docstring)."""
         low, high = self.support
-        if self.kind == "loguniform" or (math.isfinite(low) and math.isinf(high)):
-            return "log"
+        if math.isfinite(low):
+            return "logit" if math.isfinite(high) else "log"
         return "identity"
 
     @property
     def shift(self) -> float:
-        """The offset of log coordinates (0 for loguniform, the lower bound otherwise)."""
-        if self.coordinate == "identity" or self.kind == "loguniform":
-            return 0.0
-        return self.support[0]
+        """The offset of log coordinates (the lower bound; 0 for other coordinates)."""
+        return self.support[0] if self.coordinate == "log" else 0.0
+
+    def _interval(self) -> tuple[float, float, bool]:
+        """``(start, width, log_scale)`` of a logit coordinate's interval, in its own scale."""
+        low, high = self.support
+        if self.kind == "loguniform":
+            return math.log(low), math.log(high / low), True
+        return low, high - low, False
 
     def sampler_bounds(self) -> tuple[float, float]:
         """The support in sampling coordinates (useful as optimiser bounds)."""
-        low, high = self.support
-        if self.coordinate == "identity":
-            return (low, high)
-        s = self.shift
-        lo = math.log(low - s) if low > s else -math.inf
-        hi = math.log(high - s) if math.isfinite(high) else math.inf
-        return (lo, hi)
+        return self.support if self.coordinate == "identity" else (-math.inf, math.inf)
 
     # ---- densities ---------------------------------------------------------------------------
 
@@ -374,18 +384,27 @@ class Prior:
         if self.coordinate == "identity":
             return x.copy()
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.log(x - self.shift)
+            if self.coordinate == "log":
+                return np.log(x - self.shift)
+            start, width, log_scale = self._interval()
+            t = ((np.log(x) if log_scale else x) - start) / width
+            t = np.clip(t, LOGIT_EDGE, 1.0 - LOGIT_EDGE)
+            return np.log(t) - np.log1p(-t)
 
     def from_sampler(self, z: np.ndarray | float) -> np.ndarray:
         """Sampling coordinate -> natural value.
 
-        Log coordinates are clipped to the support, so that rounding in ``exp(log(high))``
-        never returns a value a ulp outside it.
+        Log and logit coordinates are clipped to the support, so that rounding (e.g. in
+        ``exp(log(high))``) never returns a value a ulp outside it.
         """
         z = np.asarray(z, dtype=float)
         if self.coordinate == "identity":
             return z.copy()
         low, high = self.support
+        if self.coordinate == "logit":
+            start, width, log_scale = self._interval()
+            v = start + width * _expit(z)
+            return np.clip(np.exp(v) if log_scale else v, low, high)
         with np.errstate(over="ignore"):
             return np.clip(self.shift + np.exp(z), low, high)
 
@@ -397,12 +416,20 @@ class Prior:
         out = np.full(z.shape, -np.inf)
         lo, hi = self.sampler_bounds()
         ok = np.isfinite(z) & (z >= lo) & (z <= hi)
-        if self.kind == "loguniform":
-            p = self.params
-            out[ok] = -math.log(math.log(p["high"] / p["low"]))
+        zk = z[ok]
+        if self.coordinate == "logit":
+            start, width, log_scale = self._interval()
+            # log expit(z) + log expit(-z): the interval's share dt/dz, without overflow.
+            log_dt = -np.logaddexp(0.0, -zk) - np.logaddexp(0.0, zk)
+            if self.kind in ("uniform", "loguniform"):  # prior × Jacobian = dt/dz exactly
+                out[ok] = log_dt
+            else:
+                x = self.from_sampler(zk)
+                log_dx = math.log(width) + log_dt + (np.log(x) if log_scale else 0.0)
+                out[ok] = self.logpdf(x) + log_dx
         else:
             # d(shift + e^z)/dz = e^z, so log|dx/dz| = z. Overflowing e^z gives -inf density.
-            out[ok] = self.logpdf(self.from_sampler(z[ok])) + z[ok]
+            out[ok] = self.logpdf(self.from_sampler(zk)) + zk
         return out
 
     def sample(self, rng: np.random.Generator, size: int | tuple[int, ...]) -> np.ndarray:
@@ -626,6 +653,12 @@ class PriorSet:
     def to_dict(self) -> dict[str, dict]:
         """``{name: prior.to_dict()}`` in parameter order, for provenance."""
         return {n: p.to_dict() for n, p in self.priors.items()}
+
+
+def _expit(z: np.ndarray) -> np.ndarray:
+    """The logistic function ``1 / (1 + e^−z)``, exact to rounding for any z (no overflow)."""
+    e = np.exp(-np.abs(z))
+    return np.where(z >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
 
 
 def _check_names(names: Sequence[str], where: str) -> tuple[str, ...]:

@@ -47,6 +47,8 @@ def _z_window(prior: Prior) -> tuple[float, float]:
     lo, hi = prior.sampler_bounds()
     if math.isfinite(lo) and math.isfinite(hi):
         return lo, hi
+    if prior.coordinate == "logit":  # tails e^-|z|: 2e-9 of the mass outside
+        return -20.0, 20.0
     if prior.coordinate == "identity":
         mu, sd = prior.params["mu"], prior.params["sigma"]
         return mu - 9 * sd, mu + 9 * sd
@@ -106,38 +108,73 @@ def test_prior_sample_follows_the_prior(case):
     np.testing.assert_allclose(ecdf, QUANTILES, atol=0.01)
 
 
+def _log_expit(z):
+    return -np.logaddexp(0.0, -z)
+
+
 def test_log_prior_is_prior_plus_log_jacobian():
-    names = ["alpha", "F0_R", "sigma0", "nu"]
+    names = ["alpha", "F0_R", "sigma0", "nu", "psd_c"]
     ps = default_priors(names)
-    x = np.array([[0.05, 0.3, 0.02, 7.0], [0.9, 0.99, 0.4, 2.5]])
+    x = np.array([[0.05, 0.3, 0.02, 7.0, 2.0], [0.9, 0.99, 0.4, 2.5, 9.9]])
     z = ps.to_unconstrained(x)
-    # x = shift + e^z for log coordinates, so log|dx/dz| = log(x - shift).
-    alpha = -np.log(x[:, 0]) - math.log(math.log(1e4)) + np.log(x[:, 0])
-    f0 = np.zeros(2)
+    # logit: x = low + (high - low) t (t = expit z; in log x for alpha), dt/dz = t (1 - t).
+    t_alpha = (np.log(x[:, 0]) - math.log(1e-4)) / math.log(1e4)
+    np.testing.assert_allclose(z[:, 0], np.log(t_alpha / (1.0 - t_alpha)), rtol=1e-12)
+    np.testing.assert_allclose(z[:, 1], np.log(x[:, 1] / (1.0 - x[:, 1])), rtol=1e-12)
+    t_c = (x[:, 4] - 0.05) / 9.95
+    alpha = -np.log(x[:, 0]) - math.log(math.log(1e4)) + np.log(x[:, 0] * math.log(1e4))
+    alpha += np.log(t_alpha * (1.0 - t_alpha))
+    f0 = np.log(x[:, 1] * (1.0 - x[:, 1]))
+    psd_c = -math.log(9.95) + np.log(9.95 * t_c * (1.0 - t_c))
+    # log: x = shift + e^z, so log|dx/dz| = log(x - shift).
     sigma0 = stats.halfnorm(scale=0.1).logpdf(x[:, 2]) + np.log(x[:, 2])
     nu = stats.expon(2.0, 10.0).logpdf(x[:, 3]) + np.log(x[:, 3] - 2.0)
-    np.testing.assert_allclose(ps.log_prior(z), alpha + f0 + sigma0 + nu, rtol=1e-12)
-    np.testing.assert_allclose(ps.from_unconstrained(z), x, rtol=1e-13)
+    np.testing.assert_allclose(
+        ps.log_prior(z), alpha + f0 + sigma0 + nu + psd_c, rtol=1e-11
+    )
+    np.testing.assert_allclose(ps.from_unconstrained(z), x, rtol=1e-12)
+
+
+def test_bounded_truncnormal_logit_density():
+    prior = CASES["truncnormal"][0]
+    z = np.linspace(-30.0, 30.0, 13)
+    x = -0.5 + 2.5 * np.exp(_log_expit(z))
+    expect = stats.truncnorm(-0.5, 2.0).logpdf(x) + math.log(2.5) + _log_expit(z)
+    expect += _log_expit(-z)
+    np.testing.assert_allclose(prior.logpdf_sampler(z), expect, rtol=1e-10)
+
+
+def test_logit_coordinates_reach_the_bounds_without_nan():
+    ps = default_priors(["kd_R", "alpha", "psd_A"])
+    x = np.array([[0.0, 1e-4, 1e4], [1.0, 1.0, 1e-6]])
+    z = ps.to_unconstrained(x)  # on a bound: LOGIT_EDGE inside
+    assert np.all(np.isfinite(z)) and np.all(np.abs(z) < 28.0)
+    np.testing.assert_allclose(ps.from_unconstrained(z), x, rtol=1e-9, atol=1e-12)
+    far = np.array([[-800.0, -800.0, 800.0], [800.0, 800.0, -800.0]])
+    np.testing.assert_allclose(ps.from_unconstrained(far), x, rtol=1e-14)  # no overflow
+    lp = ps.log_prior(far)
+    assert np.all(np.isfinite(lp)) and np.all(lp < -2000.0)
 
 
 def test_log_prior_is_minus_inf_outside_the_support_and_never_nan():
-    ps = default_priors(["alpha", "kd_R", "sigma0", "nu", "psd_c"])
-    z = ps.to_unconstrained(np.array([0.1, 0.5, 0.05, 4.0, 2.0]))
-    bad = np.tile(z, (10, 1))
-    bad[0, 0] = math.log(2.0)  # alpha > 1
-    bad[1, 1] = -0.1  # kd < 0
-    bad[2, 1] = 1.1  # kd > 1
+    ps = default_priors(["alpha", "kd_R", "sigma0", "nu", "ndf_tau"])
+    z = ps.to_unconstrained(np.array([0.1, 0.5, 0.05, 4.0, 1.0]))
+    bad = np.tile(z, (8, 1))
+    bad[0, 0] = np.inf  # logit coordinates: any finite z is inside
+    bad[1, 1] = -np.inf
+    bad[2, 1] = np.nan
     bad[3, 2] = np.nan
     bad[4, 3] = np.inf
     bad[5, 3] = -np.inf  # nu -> its shift: the density of z vanishes
     bad[6, 2] = 800.0  # exp overflows
-    bad[7, 4] = 0.01  # psd_c below 0.05
-    bad[8, :] = np.nan
-    bad[9, 2] = 400.0  # exp is finite, its square overflows (no warning: -inf is right)
+    bad[7, 4] = 400.0  # exp is finite, its square overflows (no warning: -inf is right)
     lp = ps.log_prior(bad)
-    assert lp.shape == (10,)
+    assert lp.shape == (8,)
     assert np.all(lp == -np.inf)
     assert np.isfinite(ps.log_prior(z[None, :])).all()
+    # A normal prior keeps identity coordinates; a support (-inf, high] keeps its wall.
+    upper = Prior("truncnormal", {"mu": 0.0, "sigma": 1.0, "low": -math.inf, "high": 1.0})
+    assert upper.coordinate == "identity" and upper.logpdf_sampler(1.5) == -np.inf
 
 
 def test_log_prior_handles_any_leading_shape():
@@ -145,7 +182,7 @@ def test_log_prior_handles_any_leading_shape():
     z = ps.to_unconstrained(ps.sample(np.random.default_rng(0), 24)).reshape(2, 3, 4, 2)
     lp = ps.log_prior(z)
     assert lp.shape == (2, 3, 4)
-    expected = np.full(lp.shape, -math.log(math.log(1e4)) - math.log(math.log(1e5)))
+    expected = np.sum(_log_expit(z) + _log_expit(-z), axis=-1)
     np.testing.assert_allclose(lp, expected, rtol=1e-12)
 
 
@@ -162,15 +199,15 @@ def test_to_unconstrained_refuses_values_outside_the_support():
 def test_coordinates_follow_the_design():
     names = list(PARAMETER_NAMES)
     ps = default_priors(names)
-    log_bases = ("alpha", "ks", "psd_A", "psd_b", "sigma0", "nu", "ndf_tau")
     for name in names:
-        expect = "log" if name.startswith(log_bases) else "identity"
+        expect = "log" if name in ("sigma0", "nu", "ndf_tau") else "logit"
         assert ps[name].coordinate == expect, name
+    assert default_priors(["ndf_c1", "ndf_tau"])["ndf_c1"].coordinate == "identity"
     assert ps["alpha"].to_dict() == {
         "kind": "loguniform",
         "low": 1e-4,
         "high": 1.0,
-        "coordinate": "log",
+        "coordinate": "logit",
     }
     assert ps["psd_c"].support == (0.05, 10.0)
     assert ps["lambda_R_over_G"].support == (0.8, 1.6)
@@ -188,10 +225,9 @@ def test_default_priors_refuses_unknown_names():
 
 def test_sampler_bounds():
     ps = default_priors(["alpha", "F0_G", "sigma0"])
-    b = ps.sampler_bounds()
-    np.testing.assert_allclose(b[0], [math.log(1e-4), 0.0])
-    np.testing.assert_allclose(b[1], [0.0, 1.0])
-    assert b[2, 0] == -math.inf and b[2, 1] == math.inf
+    assert np.all(ps.sampler_bounds() == [-math.inf, math.inf])  # unbounded coordinates
+    upper = Prior("truncnormal", {"mu": 0.0, "sigma": 1.0, "low": -math.inf, "high": 1.0})
+    assert upper.sampler_bounds() == (-math.inf, 1.0)
 
 
 @pytest.mark.parametrize(
@@ -251,9 +287,9 @@ high = inf
     assert ps["ks"] == default_priors(["ks"])["ks"]
     # The overridden density is the one used: integrate the sampler density of alpha.
     total, _ = integrate.quad(
-        lambda z: math.exp(float(ps["alpha"].logpdf_sampler(z))), math.log(1e-3), math.log(0.5)
+        lambda z: math.exp(float(ps["alpha"].logpdf_sampler(z))), -40.0, 40.0
     )
-    assert total == pytest.approx(1.0, abs=1e-9)
+    assert total == pytest.approx(1.0, abs=1e-12)
 
 
 def test_empty_toml_gives_the_defaults(tmp_path):

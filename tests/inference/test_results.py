@@ -14,7 +14,7 @@ from scipy import stats
 
 from bayesbrdf.core.errors import BadInput, WorkFailed
 from bayesbrdf.inference import results
-from bayesbrdf.inference.priors import default_priors
+from bayesbrdf.inference.priors import Prior, PriorSet, default_priors
 from bayesbrdf.inference.results import (
     build_run,
     loo_summary,
@@ -59,7 +59,11 @@ def exact_draws_result(n_chain=16, n_draw=250, seed=0) -> SamplingResult:
     )
 
 
-PRIORS = default_priors(["F0_R", "sigma0"])  # identity for the first, log for the second
+# identity coordinates for the first, log for the second
+PRIORS = PriorSet(
+    ["mu", "sigma0"],
+    {"mu": Prior("normal", {"mu": 0.0, "sigma": 10.0}), **default_priors(["sigma0"]).priors},
+)
 
 
 def build(result=None, **kw):

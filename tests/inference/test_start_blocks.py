@@ -94,12 +94,14 @@ def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
     reduced = reduce_table(table)  # the sampled names, in the sampler's order
     names = compile_plan(spec, ReducedScene(reduced), eps=reduced.eps).parameter_names
     assert [sorted(names[i] for i in b) for b in seen["blocks"]] == [sorted(b) for b in blocks]
-    # one more start, required: the derivative test's specular fit (alpha sampled in log)
+    # one more start, required: the derivative test's specular fit (alpha in its logit coordinate)
     from bayesbrdf.dettest import compute_dettest
+    from bayesbrdf.inference.priors import default_priors
 
     assert seen["required"] == 1
     alpha = compute_dettest(reduced).reference.alpha
-    assert seen["first"][names.index("alpha")] == pytest.approx(np.log(alpha), rel=1e-9)
+    z_alpha = default_priors(["alpha"])["alpha"].to_sampler(alpha)
+    assert seen["first"][names.index("alpha")] == pytest.approx(z_alpha, rel=1e-9)
 
 
 def test_channel_blocks_leave_out_wavelength_ratios_and_empty_channels():
