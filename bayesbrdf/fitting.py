@@ -34,7 +34,7 @@ from bayesbrdf.evaluation.plan import (
     compile_plan,
 )
 from bayesbrdf.inference.moves import DEFAULT_PILOT, MOVE_SETS
-from bayesbrdf.inference.priors import PriorSet, default_priors, load_priors
+from bayesbrdf.inference.priors import COORDINATES, PriorSet, default_priors, load_priors
 from bayesbrdf.physics.model import ModelSpec
 from bayesbrdf.posterior.log_posterior import LIKELIHOODS, DominanceTerm, FitData, LogPosterior
 from bayesbrdf.reduction import Reduced, reduce_table, subsample_raw
@@ -483,6 +483,7 @@ def _fingerprint(
         "data_sha256": data.hexdigest(),
         "model": json.dumps(spec.to_dict(), sort_keys=True),
         "priors_sha256": priors,
+        "coordinates": COORDINATES,
         "posterior": json.dumps(posterior, sort_keys=True),
     }
 
@@ -632,7 +633,7 @@ def fit_table(
     # walkers climbed for 500-800 steps before a surrogate could be fitted.
     post_map = replace_dominance(post, None)
     rng = np.random.default_rng(np.random.SeedSequence([options.seed, 1]))
-    bounds = priors.sampler_bounds()
+    bounds, logit = priors.sampler_bounds(), priors.logit_columns()
     t_map = time.perf_counter()
     if record is not None:  # resuming: the chains carry on, the MAP is the one stored with them
         best = MapResult(
@@ -647,7 +648,7 @@ def fit_table(
             progress(f"MAP: skipped, resuming the chains in {options.backend}")
     elif warm is not None and warm.map_z is not None and warm_walkers is not None:
         with stage(progress, "MAP", f"of {spec.name}: polishing the warm start's MAP"):
-            best = find_map(post_map, warm.map_z[None], bounds=bounds, n_starts=1)
+            best = find_map(post_map, warm.map_z[None], bounds=bounds, n_starts=1, interval=logit)
         walker_starts = _warm_walkers(post_map, warm_walkers, best.z)
     else:
         draws = priors.sample(rng, options.n_candidates)
@@ -681,6 +682,7 @@ def fit_table(
                 n_starts=n_starts,
                 required=int(guided is not None),
                 blocks=_channel_blocks(names) if free else (),
+                interval=logit,
             )
         if dominance is not None:
             with stage(progress, "MAP", "polished with the dominance term"):
@@ -793,7 +795,11 @@ def _tabulated_start(spec, names, scene, data, reduced, options, progress) -> di
     candidates = priors.to_unconstrained(priors.sample(rng, options.n_candidates))
     with stage(progress, "MAP", f"of {ggx.name}, to start the tabulated NDF's search"):
         best = find_map(
-            post, candidates, bounds=priors.sampler_bounds(), n_starts=options.n_map_starts
+            post,
+            candidates,
+            bounds=priors.sampler_bounds(),
+            n_starts=options.n_map_starts,
+            interval=priors.logit_columns(),
         )
     x = priors.from_unconstrained(best.z[None])[0]
     mapped = dict(zip(ggx_names, map(float, x), strict=True))
@@ -984,6 +990,7 @@ def _polish_point(post: LogPosterior, z: np.ndarray, bounds: np.ndarray):
         n_starts=1,
         maxiter=POLISH_MAXITER,
         newton_steps=POLISH_NEWTON_STEPS,
+        interval=post.priors.logit_columns(),
     )
 
 
@@ -1040,10 +1047,21 @@ def _guided_start(
     return start
 
 
+#: Starts of the MAP search stay within 1e-3 of a logit coordinate's interval from its ends.
+START_LOGIT = math.log(999.0)
+
+
 def _start_candidates(
     starts: Sequence[Mapping[str, float]], names: tuple[str, ...], priors: PriorSet
 ) -> np.ndarray:
-    """Given start points (natural units) inside the prior support, in sampler coordinates."""
+    """Given start points (natural units), in sampler coordinates, kept off the support's ends.
+
+    A start on a bound (the derivative test's Schlick fit gives F0 = 1 for a bright metal) is
+    moved inside: by 1e-9 of its value for a log coordinate, and to ``|z| <=``
+    :data:`START_LOGIT` for a logit coordinate, where the search can still move it (at
+    ``|z| = 20`` the gradient through ``dx/dz`` is 2e-9 of the likelihood's and the search
+    stays there).
+    """
     rows = np.empty((len(starts), len(names)))
     for r, start in enumerate(starts):
         missing = [n for n in names if n not in start]
@@ -1057,7 +1075,10 @@ def _start_candidates(
             if v == hi:
                 v = hi - 1e-9 * max(abs(hi), 1.0)
             rows[r, i] = v
-    return priors.to_unconstrained(rows)
+    z = priors.to_unconstrained(rows)
+    logit = [priors[n].coordinate == "logit" for n in names]
+    z[:, logit] = np.clip(z[:, logit], -START_LOGIT, START_LOGIT)
+    return z
 
 
 def replace_dominance(post: LogPosterior, dominance: DominanceTerm | None) -> LogPosterior:

@@ -91,6 +91,7 @@ from bayesbrdf.core.errors import BadInput
 NDF_PRIOR_SCALE = 3.0
 
 __all__ = [
+    "COORDINATES",
     "DEFAULT_NU",
     "LOGIT_EDGE",
     "KINDS",
@@ -105,6 +106,9 @@ __all__ = [
 DEFAULT_NU = 4.0
 #: A value on a bound of a logit coordinate maps to this fraction of the interval inside it.
 LOGIT_EDGE = 1e-12
+#: The rule of the sampling coordinates, recorded with every chain (a backend written under
+#: another rule holds other coordinates and must not be resumed).
+COORDINATES = "bounded: logit (of log x if loguniform); [low, inf): log(x - low); else x"
 
 #: Prior kinds and their (required, optional) keys.
 _KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -574,6 +578,10 @@ class PriorSet:
     def sampler_bounds(self) -> np.ndarray:
         """Support of each parameter in sampling coordinates, shape (P, 2)."""
         return np.array([self.priors[n].sampler_bounds() for n in self.names], dtype=float)
+
+    def logit_columns(self) -> np.ndarray:
+        """(P,) bool: the parameters sampled in logit coordinates (for the MAP search)."""
+        return np.array([self.priors[n].coordinate == "logit" for n in self.names])
 
     def to_unconstrained(self, x: np.ndarray) -> np.ndarray:
         """Natural values (..., P) -> sampling coordinates (..., P).

@@ -6,7 +6,7 @@ perturbations of a gradient or Hessian in one call.
 """
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -92,6 +92,7 @@ def find_map(
     newton_steps: int = 8,
     blocks: Sequence[np.ndarray] = (),
     max_passes: int = 4,
+    interval: np.ndarray | None = None,
 ) -> MapResult:
     """Maximise the log posterior from the best few of many candidate points.
 
@@ -124,11 +125,42 @@ def find_map(
         lobe), where restarts of every parameter at once rarely land near the mode.
     max_passes : int
         Cap on the passes of block restarts.
+    interval : numpy.ndarray, optional
+        (P,) bool: coordinates that are the logit of a position t in a bounded interval
+        (:mod:`bayesbrdf.inference.priors`). The search moves those in t itself, inside
+        [0, 1]: where the likelihood pulls a parameter towards a bound, z runs out to where
+        ``dt/dz = t (1 − t)`` scales its gradient away (F0 = 0.99999 on
+        synthetic:metal-diffraction, 3000 nats below the mode at 0.9), while in t the
+        gradient keeps its size and the bound is a box constraint. The optimum is the same
+        point (the function is only reparametrised); the result is in z.
 
     Returns
     -------
     MapResult
     """
+    if interval is not None and np.any(interval):
+        m = np.asarray(interval, dtype=bool)
+
+        def to_z(t: np.ndarray) -> np.ndarray:
+            z = np.array(t, dtype=float)
+            with np.errstate(divide="ignore"):
+                z[..., m] = np.log(z[..., m]) - np.log1p(-z[..., m])
+            return z
+
+        def to_t(z: np.ndarray) -> np.ndarray:
+            t = np.array(z, dtype=float)
+            e = np.exp(-np.abs(t[..., m]))  # expit, without overflow or cancellation
+            t[..., m] = np.where(t[..., m] >= 0.0, 1.0, e) / (1.0 + e)
+            return t
+
+        box = np.array(bounds, dtype=float)
+        box[m] = (0.0, 1.0)
+        found = find_map(
+            lambda t: log_post(to_z(t)), to_t(candidates), bounds=box, n_starts=n_starts,
+            required=required, maxiter=maxiter, newton_steps=newton_steps, blocks=blocks,
+            max_passes=max_passes,
+        )  # fmt: skip
+        return replace(found, z=to_z(found.z), optima=to_z(found.optima))
     values = log_post(candidates)
     n_eval = len(candidates)
     finite = np.isfinite(values)

@@ -141,6 +141,17 @@ def test_resume_refuses_the_chains_of_another_source_before_any_work(tmp_path, c
         capsys, [*model, "--backend", str(h5), "--resume", "--out", str(tmp_path / "c.nc")]
     )
     assert code == 2 and "its chains are of model" in _one_error_line(err)
+    # chains in other sampling coordinates (a backend of an older version): refused on them
+    import h5py
+
+    from bayesbrdf.inference.sampling import _FINGERPRINT
+
+    with h5py.File(h5, "r+") as f:
+        del f.attrs[f"{_FINGERPRINT}coordinates"]
+    code, _, err = _run(
+        capsys, [*first, "--backend", str(h5), "--resume", "--out", str(tmp_path / "d.nc")]
+    )
+    assert code == 2 and "its chains are of coordinates None" in _one_error_line(err)
 
 
 def _one_error_line(err: str) -> str:

@@ -129,9 +129,7 @@ def test_log_prior_is_prior_plus_log_jacobian():
     # log: x = shift + e^z, so log|dx/dz| = log(x - shift).
     sigma0 = stats.halfnorm(scale=0.1).logpdf(x[:, 2]) + np.log(x[:, 2])
     nu = stats.expon(2.0, 10.0).logpdf(x[:, 3]) + np.log(x[:, 3] - 2.0)
-    np.testing.assert_allclose(
-        ps.log_prior(z), alpha + f0 + sigma0 + nu + psd_c, rtol=1e-11
-    )
+    np.testing.assert_allclose(ps.log_prior(z), alpha + f0 + sigma0 + nu + psd_c, rtol=1e-11)
     np.testing.assert_allclose(ps.from_unconstrained(z), x, rtol=1e-12)
 
 
@@ -286,9 +284,7 @@ high = inf
     assert ps["sigma0"].kind == "truncnormal" and ps["sigma0"].coordinate == "log"
     assert ps["ks"] == default_priors(["ks"])["ks"]
     # The overridden density is the one used: integrate the sampler density of alpha.
-    total, _ = integrate.quad(
-        lambda z: math.exp(float(ps["alpha"].logpdf_sampler(z))), -40.0, 40.0
-    )
+    total, _ = integrate.quad(lambda z: math.exp(float(ps["alpha"].logpdf_sampler(z))), -40.0, 40.0)
     assert total == pytest.approx(1.0, abs=1e-12)
 
 

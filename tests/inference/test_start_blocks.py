@@ -80,8 +80,9 @@ def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
 
     seen = {}
 
-    def spy(log_post, candidates, *, bounds, n_starts, required=0, blocks=()):
+    def spy(log_post, candidates, *, bounds, n_starts, required=0, blocks=(), interval=None):
         seen.update(n_starts=n_starts, blocks=[list(b) for b in blocks], required=required)
+        seen["interval"] = interval
         seen["first"] = candidates[0]
         raise _Stop
 
@@ -102,6 +103,8 @@ def test_fit_gives_per_channel_lobes_more_starts_and_channel_blocks(
     alpha = compute_dettest(reduced).reference.alpha
     z_alpha = default_priors(["alpha"])["alpha"].to_sampler(alpha)
     assert seen["first"][names.index("alpha")] == pytest.approx(z_alpha, rel=1e-9)
+    # the search moves every bounded parameter in its interval, sigma0 in log sigma0
+    assert list(seen["interval"]) == [n != "sigma0" for n in (*names, "sigma0")]
 
 
 def test_channel_blocks_leave_out_wavelength_ratios_and_empty_channels():

@@ -53,3 +53,27 @@ def test_map_search_quiet_where_its_line_search_leaves_the_support():
     bounds = np.array([[-10.0, 10.0], [-10.0, 10.0]])
     m = find_map(log_post, np.array([[0.0, 2.0]]), bounds=bounds, n_starts=1)
     np.testing.assert_allclose(m.z, [3.0, 0.0], atol=1e-4)
+
+
+def test_map_search_in_logit_coordinates_moves_the_interval_position():
+    """A start where a logit coordinate saturates: the search in t reaches the mode.
+
+    Target in z = logit t: a narrow likelihood at t = 0.9 (sd 1e-3) plus the Jacobian
+    log t (1 − t); a second, ordinary coordinate. From z = 12 (t = 0.999994), where the
+    gradient in z is scaled by t (1 − t) = 6e-6, the result is the mode, in z.
+    """
+    from bayesbrdf.inference.start import find_map
+
+    def log_post(z):
+        z = np.atleast_2d(z)
+        t = np.exp(-np.logaddexp(0.0, -z[:, 0]))
+        jac = -np.logaddexp(0.0, -z[:, 0]) - np.logaddexp(0.0, z[:, 0])
+        return -0.5 * ((t - 0.9) / 1e-3) ** 2 + jac - 0.5 * (z[:, 1] - 2.0) ** 2
+
+    start = np.array([[12.0, 0.0]])
+    bounds = np.array([[-np.inf, np.inf], [-np.inf, np.inf]])
+    z_mode = np.log(0.9 / 0.1)
+    found = find_map(log_post, start, bounds=bounds, n_starts=1, interval=np.array([True, False]))
+    np.testing.assert_allclose(found.z, [z_mode, 2.0], atol=1e-3)
+    assert found.log_post == float(log_post(found.z)[0])
+    assert found.optima.shape == (1, 2)
