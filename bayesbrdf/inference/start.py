@@ -155,12 +155,12 @@ def find_map(
 
         box = np.array(bounds, dtype=float)
         box[m] = (0.0, 1.0)
-        found = find_map(
+        in_t = find_map(
             lambda t: log_post(to_z(t)), to_t(candidates), bounds=box, n_starts=n_starts,
             required=required, maxiter=maxiter, newton_steps=newton_steps, blocks=blocks,
             max_passes=max_passes,
         )  # fmt: skip
-        return replace(found, z=to_z(found.z), optima=to_z(found.optima))
+        return replace(in_t, z=to_z(in_t.z), optima=to_z(in_t.optima))
     values = log_post(candidates)
     n_eval = len(candidates)
     finite = np.isfinite(values)
