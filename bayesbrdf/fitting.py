@@ -1076,7 +1076,7 @@ def _start_candidates(
                 v = hi - 1e-9 * max(abs(hi), 1.0)
             rows[r, i] = v
     z = priors.to_unconstrained(rows)
-    logit = [priors[n].coordinate == "logit" for n in names]
+    logit = priors.logit_columns()
     z[:, logit] = np.clip(z[:, logit], -START_LOGIT, START_LOGIT)
     return z
 

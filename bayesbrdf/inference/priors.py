@@ -390,10 +390,11 @@ class Prior:
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.coordinate == "log":
                 return np.log(x - self.shift)
+            from scipy.special import logit
+
             start, width, log_scale = self._interval()
             t = ((np.log(x) if log_scale else x) - start) / width
-            t = np.clip(t, LOGIT_EDGE, 1.0 - LOGIT_EDGE)
-            return np.log(t) - np.log1p(-t)
+            return logit(np.clip(t, LOGIT_EDGE, 1.0 - LOGIT_EDGE))
 
     def from_sampler(self, z: np.ndarray | float) -> np.ndarray:
         """Sampling coordinate -> natural value.
@@ -406,8 +407,10 @@ class Prior:
             return z.copy()
         low, high = self.support
         if self.coordinate == "logit":
+            from scipy.special import expit
+
             start, width, log_scale = self._interval()
-            v = start + width * _expit(z)
+            v = start + width * expit(z)
             return np.clip(np.exp(v) if log_scale else v, low, high)
         with np.errstate(over="ignore"):
             return np.clip(self.shift + np.exp(z), low, high)
@@ -661,12 +664,6 @@ class PriorSet:
     def to_dict(self) -> dict[str, dict]:
         """``{name: prior.to_dict()}`` in parameter order, for provenance."""
         return {n: p.to_dict() for n, p in self.priors.items()}
-
-
-def _expit(z: np.ndarray) -> np.ndarray:
-    """The logistic function ``1 / (1 + e^−z)``, exact to rounding for any z (no overflow)."""
-    e = np.exp(-np.abs(z))
-    return np.where(z >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
 
 
 def _check_names(names: Sequence[str], where: str) -> tuple[str, ...]:

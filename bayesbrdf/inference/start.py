@@ -139,18 +139,18 @@ def find_map(
     MapResult
     """
     if interval is not None and np.any(interval):
+        from scipy.special import expit, logit
+
         m = np.asarray(interval, dtype=bool)
 
         def to_z(t: np.ndarray) -> np.ndarray:
             z = np.array(t, dtype=float)
-            with np.errstate(divide="ignore"):
-                z[..., m] = np.log(z[..., m]) - np.log1p(-z[..., m])
+            z[..., m] = logit(z[..., m])
             return z
 
         def to_t(z: np.ndarray) -> np.ndarray:
             t = np.array(z, dtype=float)
-            e = np.exp(-np.abs(t[..., m]))  # expit, without overflow or cancellation
-            t[..., m] = np.where(t[..., m] >= 0.0, 1.0, e) / (1.0 + e)
+            t[..., m] = expit(t[..., m])
             return t
 
         box = np.array(bounds, dtype=float)
