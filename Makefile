@@ -23,7 +23,7 @@ demo: venv
 	$(BIN)/bayesbrdf demo
 
 test: venv
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q --durations=15
 
 test-slow: venv
 	$(BIN)/python -m pytest -m slow -q

@@ -355,8 +355,10 @@ def ensemble_starts(
     lo, hi = bounds[:, 0], bounds[:, 1]
     width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     h = 1e-4 * np.maximum(width, 1.0)
-    # At a MAP on a bound of the support the stencil leaves it (-inf - -inf = NaN there);
-    # _laplace_covariance zeroes those entries, so the NaNs are expected, not a warning.
+    # Bounds are finite only for identity coordinates with a bounded support (logit and log
+    # coordinates span the real line). At a MAP on such a bound the stencil leaves the support
+    # (-inf - -inf = NaN there); _laplace_covariance zeroes those entries, so the NaNs are
+    # expected, not a warning.
     with np.errstate(invalid="ignore"):
         hess = hessian(log_post, z0, h)
     cov = _laplace_covariance(hess, width)
@@ -366,7 +368,7 @@ def ensemble_starts(
     def draw(centre, scale_chol, n):
         out = np.empty((0, p))
         for attempt in range(200):
-            # A MAP on a bound (e.g. kd = 0) can leave nearly every draw outside the support:
+            # A MAP on a finite bound can leave nearly every draw outside the support:
             # after every 10 fruitless rounds, halve the scale (no change when draws land).
             scale = scale_chol * 0.5 ** (attempt // 10)
             cand = centre + rng.standard_normal((4 * n, p)) @ scale.T
