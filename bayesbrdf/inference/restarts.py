@@ -22,9 +22,12 @@ ensemble (the surrogate's window, :mod:`bayesbrdf.inference.schedule`):
 - ensemble ``k`` is *stuck* when its log mass is more than :data:`LOG_MASS_GAP` below that of a
   *reference* ensemble ``j``, and the two are in different places: the 95th percentile of
   ``k``'s log posterior lies below the median of ``j``'s;
-- ``j`` must sample with a settled surrogate (it has stopped moving), and neither may be
-  climbing (:func:`bayesbrdf.inference.sampling._climbing`'s rule, passed in as ``climbing``):
-  an ensemble on its way up is not stuck.
+- ``j`` must have stopped moving (:func:`stationary`: its window lies inside the box of its
+  window a pilot earlier, as a settled surrogate's does) with no restart in either window, and
+  neither may be climbing (:func:`bayesbrdf.inference.sampling._climbing`'s rule): an
+  ensemble on its way up is not stuck. Whether ``j`` samples with a surrogate does not matter.
+  (When it had to, on nbrdf:specular-red-phenolic, whose surrogates all failed their trials,
+  three ensembles stayed 30 nats of log posterior below the fourth for 6000 steps.)
 
 A stuck ensemble is *restarted*: its walkers are redrawn from the start distribution
 re-centred on the best mode the run has found (the MAP polished from the best draw of the
@@ -47,7 +50,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["LOG_MASS_GAP", "MAX_RESTARTS", "log_mass", "stuck"]
+from bayesbrdf.inference.schedule import SETTLED_SHARE
+
+__all__ = ["LOG_MASS_GAP", "MAX_RESTARTS", "log_mass", "stationary", "stuck"]
 
 #: Nats of estimated log mass below a reference ensemble for an ensemble to be stuck.
 LOG_MASS_GAP = 10.0
@@ -90,6 +95,39 @@ def log_mass(x: np.ndarray, lp: np.ndarray) -> float:
     return float(np.mean(lp) + 0.5 * n_dim + 0.5 * (n_dim * np.log(2.0 * np.pi) + logdet))
 
 
+def stationary(previous: np.ndarray, current: np.ndarray) -> bool:
+    """Whether an ensemble has stopped moving: its draws stay where they were a pilot earlier.
+
+    The box is the range of ``previous`` widened by that range on each side (a surrogate's box,
+    :mod:`bayesbrdf.inference.surrogate`), and at least
+    :data:`~bayesbrdf.inference.schedule.SETTLED_SHARE` of ``current`` must lie in it: the rule
+    by which a surrogate settles (:mod:`bayesbrdf.inference.schedule`), on the draws alone.
+
+    Parameters
+    ----------
+    previous, current : numpy.ndarray
+        (n, P) draws of two windows (walkers and steps pooled).
+
+    Returns
+    -------
+    bool
+        False when a draw of ``previous`` is not finite.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> bulk = rng.standard_normal((4000, 3))
+    >>> stationary(bulk[:2000], bulk[2000:]), stationary(bulk[:2000], bulk[2000:] + 10.0)
+    (True, False)
+    """
+    if not np.all(np.isfinite(previous)):
+        return False
+    low, high = previous.min(axis=0), previous.max(axis=0)
+    span = high - low
+    inside = np.all((current >= low - span) & (current <= high + span), axis=1)
+    return bool(np.mean(inside) >= SETTLED_SHARE)
+
+
 def stuck(
     x: Sequence[np.ndarray],
     lp: Sequence[np.ndarray],
@@ -104,7 +142,8 @@ def stuck(
     x, lp : sequence of numpy.ndarray
         Per ensemble, its window's draws (n, P) and their log posterior (n,).
     references : sequence of bool
-        Per ensemble, whether it may serve as the reference (settled and not climbing).
+        Per ensemble, whether it may serve as the reference (:func:`stationary` and not
+        climbing).
     candidates : sequence of bool
         Per ensemble, whether it may be restarted (restarts left, its window after its last
         restart, not climbing).

@@ -82,7 +82,7 @@ from bayesbrdf.inference.moves import (
     TRANSITION_WEIGHT,
     emcee_moves,
 )
-from bayesbrdf.inference.restarts import MAX_RESTARTS, stuck
+from bayesbrdf.inference.restarts import MAX_RESTARTS, stationary, stuck
 from bayesbrdf.inference.schedule import (
     DROPPED,
     FAILED,
@@ -835,10 +835,18 @@ def sample_ensembles(
             for s in samplers
         ]
         calm = [not _climbing(lp, n_dim) for _, lp in window]
+
+        def settled(k: int) -> bool:  # the window a pilot earlier, after any restart
+            start = step - pilot - q
+            if start < schedule.last_restart(k):
+                return False
+            earlier = samplers[k].get_chain(discard=start)[:q].reshape(-1, n_dim)
+            return stationary(earlier, window[k][0].reshape(-1, n_dim))
+
         found, reference = stuck(
             [x.reshape(-1, n_dim) for x, _ in window],
             [lp.reshape(-1) for _, lp in window],
-            references=[schedule.monitoring(k) and calm[k] for k in range(k_ens)],
+            references=[calm[k] and settled(k) for k in range(k_ens)],
             candidates=[
                 calm[k]
                 and schedule.restarts(k) < MAX_RESTARTS

@@ -633,6 +633,46 @@ def test_an_ensemble_stuck_in_a_trap_is_restarted_and_the_run_samples_the_mode(t
         assert [(i["fits"], i["trials"]) for i in again] == [(i["fits"], i["trials"]) for i in info]
 
 
+def test_a_trapped_ensemble_is_restarted_when_no_surrogate_passes_its_trial(monkeypatch):
+    """Restarts do not wait for a surrogate: with every fit failing its trial (plain steps
+    throughout), the ensemble in the trap is still restarted and the run samples the mode."""
+    import bayesbrdf.inference.sampling as sampling
+
+    monkeypatch.setattr(sampling, "MIN_TRIAL_ACCEPTANCE", 2.0)  # no trial can pass
+    settings = dict(
+        seed=4, min_ess=2000, moves="surrogate", pilot=30, chunk=60, redraw=_redraw_near
+    )  # fmt: skip
+    r = sample_ensembles(one_mode_and_a_trap, _trap_starts(), max_steps=3000, **settings)
+    fits = r.to_dict()["surrogates"]
+    assert all(o in ("poor", "failed", "fitted", "restarted") for f in fits for _, o in f["fits"])
+    restarts = [[s for s, o in f["fits"] if o == "restarted"] for f in fits]
+    assert restarts[:3] == [[], [], []] and len(restarts[3]) == 1
+    assert r.converged and r.burn >= restarts[3][0]
+    x = r.chains.reshape(-1, 2)
+    assert np.all(x[:, 0] < 6.0)
+    se = 1.0 / np.sqrt(r.diagnostics["min_ess_bulk"])
+    np.testing.assert_allclose(x.mean(axis=0), 0.0, atol=5 * se)
+    np.testing.assert_allclose(x.std(axis=0), 1.0, atol=0.1)
+
+
+def test_stationary_needs_the_draws_to_stay_in_the_earlier_window_s_box():
+    from bayesbrdf.inference.restarts import stationary
+
+    rng = np.random.default_rng(0)
+    earlier = rng.standard_normal((2400, 3))
+    assert stationary(earlier, rng.standard_normal((2400, 3)))
+    # walkers climbing away: beyond the range widened by the range on each side
+    span = earlier.max(axis=0) - earlier.min(axis=0)
+    moved = rng.standard_normal((2400, 3)) + 2.5 * span
+    assert not stationary(earlier, moved)
+    # the share rule: 85 % inside is not enough, 95 % is
+    for share, expected in ((0.85, False), (0.95, True)):
+        mixed = rng.standard_normal((2000, 3))
+        mixed[int(share * 2000) :] += 10 * span
+        assert stationary(earlier, mixed) is expected
+    assert not stationary(np.full((10, 3), np.nan), earlier)
+
+
 def test_warm_surrogates_are_tried_on_the_starts_and_a_good_one_is_used_from_step_0(tmp_path):
     """A refit's warm kernels (a fold of K-fold CV): the earlier run's surrogate is used from
     the first step; one moved far from the posterior fails its trial and the ensemble fits its
