@@ -51,6 +51,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bayesbrdf.inference.schedule import SETTLED_SHARE
+from bayesbrdf.inference.surrogate import widened_range
 
 __all__ = ["LOG_MASS_GAP", "MAX_RESTARTS", "log_mass", "stationary", "stuck"]
 
@@ -98,8 +99,8 @@ def log_mass(x: np.ndarray, lp: np.ndarray) -> float:
 def stationary(previous: np.ndarray, current: np.ndarray) -> bool:
     """Whether an ensemble has stopped moving: its draws stay where they were a pilot earlier.
 
-    The box is the range of ``previous`` widened by that range on each side (a surrogate's box,
-    :mod:`bayesbrdf.inference.surrogate`), and at least
+    The box is a surrogate's (:func:`~bayesbrdf.inference.surrogate.widened_range` of
+    ``previous``), and at least
     :data:`~bayesbrdf.inference.schedule.SETTLED_SHARE` of ``current`` must lie in it: the rule
     by which a surrogate settles (:mod:`bayesbrdf.inference.schedule`), on the draws alone.
 
@@ -122,9 +123,8 @@ def stationary(previous: np.ndarray, current: np.ndarray) -> bool:
     """
     if not np.all(np.isfinite(previous)):
         return False
-    low, high = previous.min(axis=0), previous.max(axis=0)
-    span = high - low
-    inside = np.all((current >= low - span) & (current <= high + span), axis=1)
+    low, high = widened_range(previous)
+    inside = np.all((current >= low) & (current <= high), axis=1)
     return bool(np.mean(inside) >= SETTLED_SHARE)
 
 

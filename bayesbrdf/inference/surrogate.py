@@ -39,12 +39,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QuadraticSurrogate", "fit_surrogate"]
+__all__ = ["QuadraticSurrogate", "fit_surrogate", "widened_range"]
 
 #: Pilot draws further than this below the best one are left out of the fit (nats).
 FIT_WINDOW = 50.0
 #: Fewer distinct pilot draws than this many per coefficient: no surrogate.
 MIN_POINTS_PER_COEF = 3.0
+
+
+def widened_range(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box of draws ``z`` (n, P): their range, widened by the range on each side.
+
+    Examples
+    --------
+    >>> widened_range(np.array([[0.0, 1.0], [1.0, 3.0]]))
+    (array([-1., -1.]), array([2., 5.]))
+    """
+    low, high = z.min(axis=0), z.max(axis=0)
+    span = high - low
+    return low - span, high + span
 
 
 @dataclass(frozen=True)
@@ -211,8 +224,7 @@ def fit_surrogate(
     rms = float(np.sqrt(np.mean((design @ coef - lp) ** 2)))
     quad = np.stack([_form(coef[:n_basis], q), _form(coef[n_basis : 2 * n_basis], q)])
     extra = coef[2 * n_basis :] if col >= 0 else np.zeros(3)
-    span = z.max(axis=0) - z.min(axis=0)
-    low, high = z.min(axis=0) - span, z.max(axis=0) + span
+    low, high = widened_range(z)
     if bounds is not None:
         low = np.maximum(low, np.asarray(bounds, dtype=float)[:, 0])
         high = np.minimum(high, np.asarray(bounds, dtype=float)[:, 1])

@@ -596,12 +596,15 @@ def _trap_starts(w=8, seed=3):
     return centres[:, None, :] + 1e-3 * rng.standard_normal((4, w, 2))
 
 
+TRAP_SETTINGS = dict(
+    seed=4, min_ess=2000, moves="surrogate", pilot=30, chunk=60, redraw=_redraw_near
+)  # fmt: skip
+
+
 def test_an_ensemble_stuck_in_a_trap_is_restarted_and_the_run_samples_the_mode(tmp_path):
     """Ensemble 3 starts in a narrow mode with e^-40 of the mass, 25 nats below the barrier to
     the main mode: without restarts it stays there and the run cannot converge."""
-    settings = dict(
-        seed=4, min_ess=2000, moves="surrogate", pilot=30, chunk=60, redraw=_redraw_near
-    )  # fmt: skip
+    settings = TRAP_SETTINGS
     starts = _trap_starts()
     r = sample_ensembles(one_mode_and_a_trap, starts, max_steps=3000, **settings)
     fits = r.to_dict()["surrogates"]
@@ -639,9 +642,7 @@ def test_a_trapped_ensemble_is_restarted_when_no_surrogate_passes_its_trial(monk
     import bayesbrdf.inference.sampling as sampling
 
     monkeypatch.setattr(sampling, "MIN_TRIAL_ACCEPTANCE", 2.0)  # no trial can pass
-    settings = dict(
-        seed=4, min_ess=2000, moves="surrogate", pilot=30, chunk=60, redraw=_redraw_near
-    )  # fmt: skip
+    settings = TRAP_SETTINGS
     r = sample_ensembles(one_mode_and_a_trap, _trap_starts(), max_steps=3000, **settings)
     fits = r.to_dict()["surrogates"]
     assert all(o in ("poor", "failed", "fitted", "restarted") for f in fits for _, o in f["fits"])
