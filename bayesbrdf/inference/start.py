@@ -6,7 +6,7 @@ perturbations of a gradient or Hessian in one call.
 """
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,6 +38,8 @@ class MapResult:
         Number of log-posterior rows evaluated.
     n_block_moves : int
         Block restarts kept (:func:`find_map`'s ``blocks``).
+    starts : numpy.ndarray
+        (S, P) the candidates the local searches started from.
     """
 
     z: np.ndarray
@@ -46,6 +48,7 @@ class MapResult:
     optima_log_post: np.ndarray
     n_evaluations: int
     n_block_moves: int = 0
+    starts: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
 
 
 def _gradient(log_post: LogPost, z: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray]:
@@ -160,7 +163,8 @@ def find_map(
             required=required, maxiter=maxiter, newton_steps=newton_steps, blocks=blocks,
             max_passes=max_passes,
         )  # fmt: skip
-        return replace(in_t, z=to_z(in_t.z), optima=to_z(in_t.optima))
+        in_z = replace(in_t, z=to_z(in_t.z), optima=to_z(in_t.optima), starts=to_z(in_t.starts))
+        return _beyond_edge(log_post, in_z, m, bounds, maxiter, newton_steps)
     values = log_post(candidates)
     n_eval = len(candidates)
     finite = np.isfinite(values)
@@ -170,12 +174,7 @@ def find_map(
     ranked = [i for i in np.argsort(-np.where(finite, values, -np.inf)) if i not in forced]
     chosen = forced + ranked[:n_starts]
 
-    lo, hi = bounds[:, 0], bounds[:, 1]
-    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    h = 1e-5 * np.maximum(width, 1.0)
-    # Keep finite-difference stencils inside the support.
-    inner = np.column_stack([lo + 2 * h, hi - 2 * h])
-
+    inner, h = _stencil(bounds)
     found, found_vals = [], []
     for c in chosen:
         x, v, n = _lbfgs(log_post, candidates[c], inner, h, maxiter)
@@ -214,6 +213,71 @@ def find_map(
         optima_log_post=opt_vals[best],
         n_evaluations=n_eval,
         n_block_moves=n_moves,
+        starts=candidates[chosen],
+    )
+
+
+def _stencil(bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``inner`` and finite-difference steps ``h`` of a search inside ``bounds``.
+
+    ``inner`` is ``bounds`` shrunk by ``2 h``, so that every stencil stays inside the support.
+    """
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    h = 1e-5 * np.maximum(width, 1.0)
+    return np.column_stack([lo + 2 * h, hi - 2 * h]), h
+
+
+#: A logit coordinate whose interval position t is this close to 0 or 1 is at the edge of the
+#: search in t (whose stencil keeps t in [2e-5, 1 - 2e-5]).
+T_EDGE = 1e-4
+
+
+def _beyond_edge(
+    log_post: LogPost,
+    found: MapResult,
+    interval: np.ndarray,
+    bounds: np.ndarray,
+    maxiter: int,
+    newton_steps: int,
+) -> MapResult:
+    """:func:`find_map`'s result in t, continued in z where the search in t met its edge.
+
+    The search in t holds a logit coordinate inside [2e-5, 1 − 2e-5], so a mode at F0 = 1e-9
+    (a fabric's: no specular Fresnel term) is reported at 2e-5, and a start beyond the edge
+    is clipped to it. In z a bound is infinitely far, so the ascent can go on: L-BFGS-B and
+    Newton in z from the optimum if it is at the edge, and from each start beyond it. The
+    better point is kept, so the result is never worse than the search in t's.
+    """
+    from scipy.special import expit
+
+    def at_edge(z: np.ndarray) -> np.ndarray:
+        t = expit(z[..., interval])
+        return np.any(np.minimum(t, 1.0 - t) < T_EDGE, axis=-1)
+
+    starts = found.starts[at_edge(found.starts)]
+    n_eval = found.n_evaluations
+    if at_edge(found.z):
+        starts = np.vstack([found.z[None], starts])
+    if not len(starts):
+        return found
+    inner, h = _stencil(bounds)
+    best_z, best_f = found.z, found.log_post
+    for z0 in starts:
+        x, _, n = _lbfgs(log_post, z0, inner, h, maxiter)
+        x, v, n_newton = _newton(log_post, x, inner, h, newton_steps)
+        n_eval += n + n_newton
+        if v > best_f:
+            best_z, best_f = x, v
+    if best_f == found.log_post:
+        return replace(found, n_evaluations=n_eval)
+    return replace(
+        found,
+        z=best_z,
+        log_post=best_f,
+        optima=np.vstack([best_z[None], found.optima]),
+        optima_log_post=np.concatenate([[best_f], found.optima_log_post]),
+        n_evaluations=n_eval,
     )
 
 

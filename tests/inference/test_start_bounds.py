@@ -77,3 +77,30 @@ def test_map_search_in_logit_coordinates_moves_the_interval_position():
     np.testing.assert_allclose(found.z, [z_mode, 2.0], atol=1e-3)
     assert found.log_post == float(log_post(found.z)[0])
     assert found.optima.shape == (1, 2)
+
+
+def test_map_search_in_logit_coordinates_reaches_a_mode_beyond_its_t_edge():
+    """A mode at t = 1e-9 (a fabric's F0): beyond the search in t's edge, t ≥ 2e-5.
+
+    Target in z: a normal at z = logit(1e-9) ≈ −20.7 (sd 0.5), plus an ordinary coordinate.
+    From a start inside (z = −3), the search in t stops at its edge (z ≈ −10.8, 200 nats
+    below the mode); from a start beyond the edge (z = −20), the search in t would clip it
+    to the edge. Both must end at the mode.
+    """
+    from bayesbrdf.inference.start import find_map
+
+    z_mode = np.log(1e-9 / (1.0 - 1e-9))
+
+    def log_post(z):
+        z = np.atleast_2d(z)
+        return -0.5 * ((z[:, 0] - z_mode) / 0.5) ** 2 - 0.5 * (z[:, 1] - 2.0) ** 2
+
+    bounds = np.array([[-np.inf, np.inf], [-np.inf, np.inf]])
+    for z0 in (-3.0, -20.0):
+        found = find_map(
+            log_post, np.array([[z0, 0.0]]), bounds=bounds, n_starts=1,
+            interval=np.array([True, False]),
+        )  # fmt: skip
+        np.testing.assert_allclose(found.z, [z_mode, 2.0], atol=1e-3)
+        assert found.log_post == float(log_post(found.z)[0])
+        np.testing.assert_array_equal(found.optima[0], found.z)
