@@ -44,6 +44,21 @@ hold 2400 draws each (32 walkers, 75 steps), and the log determinant of a sample
 that many draws in 15 dimensions has an sd well under one nat even when the draws are
 correlated over tens of steps; and the percentile rule alone rules out ensembles whose log
 posteriors overlap.
+
+Single walkers can be stuck too, where their ensemble is not: a walker in a local mode far from
+the others cannot leave it by ensemble moves (a stretch move's proposal lies on the line
+through a complementary walker, between it and beyond the stuck one; a differential-evolution
+step is as small as the differences of the walkers in the bulk). On
+nbrdf:specular-red-phenolic two of 32 walkers stayed 23 nats of log posterior below their
+ensemble's median for 6000 steps, so the run could not converge. A walker is a *stray*
+(:func:`strays`) when even its highest log posterior over the window lies more than
+:func:`stray_gap` below the median of its ensemble's window: over a P-dimensional Gaussian bulk
+the log posterior is ``log p_max − χ²_P / 2``, and the gap is the distance from the median of
+``χ²_P / 2`` to its ``1 − 10⁻⁶`` quantile (13.1 nats for P = 2, 19.7 for P = 12), which a
+walker in the bulk does not stay beyond for a whole window. A stray of a calm ensemble is
+moved onto a draw of the window's other walkers, chosen at random (a generator seeded by the
+run's seed, the ensemble and the step), at most :data:`MAX_RESTARTS` times per ensemble; like
+a restart it ends the burn-in no earlier.
 """
 
 from collections.abc import Sequence
@@ -53,12 +68,23 @@ import numpy as np
 from bayesbrdf.inference.schedule import SETTLED_SHARE
 from bayesbrdf.inference.surrogate import widened_range
 
-__all__ = ["LOG_MASS_GAP", "MAX_RESTARTS", "log_mass", "stationary", "stuck"]
+__all__ = [
+    "LOG_MASS_GAP",
+    "MAX_RESTARTS",
+    "STRAY_TAIL",
+    "log_mass",
+    "stationary",
+    "stray_gap",
+    "strays",
+    "stuck",
+]
 
 #: Nats of estimated log mass below a reference ensemble for an ensemble to be stuck.
 LOG_MASS_GAP = 10.0
-#: Restarts of one ensemble at most.
+#: Restarts of one ensemble at most (and, separately, resets of its strays).
 MAX_RESTARTS = 2
+#: Tail probability of ``χ²_P / 2`` beyond which a walker's best log posterior makes it a stray.
+STRAY_TAIL = 1e-6
 
 
 def log_mass(x: np.ndarray, lp: np.ndarray) -> float:
@@ -180,3 +206,51 @@ def stuck(
         ):
             out.append(k)
     return out, max(refs, key=lambda j: mass[j], default=None)
+
+
+def stray_gap(n_dim: int) -> float:
+    """Nats below its ensemble's median log posterior beyond which a walker is a stray.
+
+    The distance from the median of ``χ²_P / 2`` (the drop of the log posterior below its
+    maximum over a P-dimensional Gaussian bulk) to its ``1 −`` :data:`STRAY_TAIL` quantile.
+
+    Examples
+    --------
+    >>> round(stray_gap(2), 1), round(stray_gap(12), 1)
+    (13.1, 19.7)
+    """
+    from scipy.stats import chi2
+
+    return float(0.5 * (chi2.isf(STRAY_TAIL, n_dim) - chi2.median(n_dim)))
+
+
+def strays(lp: np.ndarray, n_dim: int) -> np.ndarray:
+    """The walkers whose best log posterior over a window stays far below their ensemble's.
+
+    Parameters
+    ----------
+    lp : numpy.ndarray
+        (steps, walkers) one ensemble's log posterior over the window.
+    n_dim : int
+        Parameters sampled.
+
+    Returns
+    -------
+    numpy.ndarray
+        Indices of the walkers whose maximum over the window lies more than
+        :func:`stray_gap` below the median of all the window's values (empty when a value is
+        not finite).
+
+    Examples
+    --------
+    Eight walkers in a 2-dimensional Gaussian bulk, the last held 30 nats below it:
+
+    >>> rng = np.random.default_rng(0)
+    >>> lp = -0.5 * rng.chisquare(2, size=(75, 8))
+    >>> lp[:, 7] -= 30.0
+    >>> strays(lp, 2).tolist()
+    [7]
+    """
+    if not np.all(np.isfinite(lp)):
+        return np.array([], dtype=int)
+    return np.flatnonzero(lp.max(axis=0) < np.median(lp) - stray_gap(n_dim))

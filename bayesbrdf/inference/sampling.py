@@ -15,7 +15,8 @@ How a run goes:
    and 80 % of the later steps are exact surrogate transitions
    (:mod:`bayesbrdf.inference.moves`); burn-in ends after the last change of a kernel. An
    ensemble stuck where another shows the posterior to have no mass is started again from
-   ``redraw`` (:mod:`bayesbrdf.inference.restarts`).
+   ``redraw``, and a walker stuck far below the rest of its ensemble is moved onto one of
+   their draws (:mod:`bayesbrdf.inference.restarts`).
 3. All ensembles advance one chunk together (check points at every multiple of ``chunk``
    steps, and at ``max_steps``), each in its own thread, their calls of ``log_prob`` batched
    into one call for all K ensembles (:class:`~bayesbrdf.inference.lockstep.Lockstep`; each
@@ -82,7 +83,7 @@ from bayesbrdf.inference.moves import (
     TRANSITION_WEIGHT,
     emcee_moves,
 )
-from bayesbrdf.inference.restarts import MAX_RESTARTS, stationary, stuck
+from bayesbrdf.inference.restarts import MAX_RESTARTS, stationary, strays, stuck
 from bayesbrdf.inference.schedule import (
     DROPPED,
     FAILED,
@@ -825,7 +826,7 @@ def sample_ensembles(
     restarted: dict[int, np.ndarray] = {}  # new walkers of ensembles restarted at ``done``
 
     def restart_stuck(step: int) -> None:
-        """Start again the ensembles stuck where another shows the mass to be negligible."""
+        """Restart the stuck ensembles, and move the other ensembles' stray walkers."""
         assert schedule is not None
         if redraw is None:
             return
@@ -838,7 +839,7 @@ def sample_ensembles(
 
         def settled(k: int) -> bool:  # the window a pilot earlier, after any restart
             start = step - pilot - q
-            if start < schedule.last_restart(k):
+            if start < schedule.last_move(k):
                 return False
             earlier = samplers[k].get_chain(discard=start)[:q].reshape(-1, n_dim)
             return stationary(earlier, window[k][0].reshape(-1, n_dim))
@@ -850,7 +851,7 @@ def sample_ensembles(
             candidates=[
                 calm[k]
                 and schedule.restarts(k) < MAX_RESTARTS
-                and step - q >= schedule.last_restart(k)
+                and step - q >= schedule.last_move(k)
                 for k in range(k_ens)
             ],
         )
@@ -867,6 +868,26 @@ def sample_ensembles(
             centre = x.reshape(-1, n_dim)[np.argmax(lp.reshape(-1))]
             rng = np.random.default_rng(np.random.SeedSequence([int(seed), 2, int(step)]))
             restarted.update(zip(now, redraw(centre, len(now), rng), strict=True))
+        for k in range(k_ens):
+            if (
+                k in found
+                or not calm[k]
+                or len(schedule.resets[k]) >= MAX_RESTARTS
+                or step - q < schedule.last_move(k)
+            ):
+                continue
+            x, lp = window[k]
+            lost = strays(lp, n_dim)
+            if not lost.size:
+                continue
+            schedule.record_reset(k, step, lost)
+            if samplers[k].iteration == step:  # replayed: the chain goes on
+                kept = np.setdiff1d(np.arange(n_walk), lost)
+                rng = np.random.default_rng(np.random.SeedSequence([int(seed), 3, int(step), k]))
+                walkers = x[-1].copy()
+                rows = rng.integers(0, q, lost.size), rng.choice(kept, lost.size)
+                walkers[lost] = x[rows]
+                restarted[k] = walkers
 
     if schedule is not None:  # a resumed run: the fits of the steps it has already made
         schedule.replay(done, fit, restart_stuck)
@@ -956,6 +977,7 @@ def sample_ensembles(
             {
                 **_surrogate_info(m, check.chains[ensemble == k], check.lp[ensemble == k]),
                 "fits": [[step, outcome] for step, outcome in schedule.fits[k]],
+                "walker_resets": [[step, walkers] for step, walkers in schedule.resets[k]],
                 "trials": trials[k],
             }
             for k, m in enumerate(transitions)

@@ -55,7 +55,9 @@ the posterior as its invariant distribution.
 An ensemble found stuck where the posterior has no mass (:mod:`bayesbrdf.inference.restarts`)
 is started again: :data:`RESTARTED` is recorded, its walkers are redrawn, and its adaptation
 starts afresh as at the start of the run (its next fit is a first fit, and it has
-:data:`MAX_FITS` fits again). The restart is a change of kernel for the burn-in.
+:data:`MAX_FITS` fits again). The restart is a change of kernel for the burn-in. So is the
+reset of an ensemble's stray walkers (:meth:`SurrogateSchedule.record_reset`), which leaves
+its adaptation as it is.
 
 A resumed run rebuilds the schedule by replaying the fits on the stored chain
 (:meth:`SurrogateSchedule.replay`): a fit is a deterministic function of the draws, so the
@@ -113,6 +115,8 @@ class SurrogateSchedule:
     fits : list of list of (int, str)
         Per ensemble, the ``(step, outcome)`` of every fit made, every drop and every restart
         (one of :data:`OUTCOMES`).
+    resets : list of list of (int, list of int)
+        Per ensemble, the ``(step, walkers)`` of every reset of stray walkers.
 
     Examples
     --------
@@ -125,9 +129,11 @@ class SurrogateSchedule:
     pilot: int
     n_ensembles: int
     fits: list[list[tuple[int, str]]] = field(init=False)
+    resets: list[list[tuple[int, list[int]]]] = field(init=False)
 
     def __post_init__(self) -> None:
         self.fits = [[] for _ in range(self.n_ensembles)]
+        self.resets = [[] for _ in range(self.n_ensembles)]
 
     def adapting(self, k: int) -> bool:
         """Whether ensemble ``k`` still fits surrogates."""
@@ -169,6 +175,10 @@ class SurrogateSchedule:
         """The step of ensemble ``k``'s last restart (0 if none)."""
         return max((s for s, outcome in self.fits[k] if outcome == RESTARTED), default=0)
 
+    def last_move(self, k: int) -> int:
+        """The step at which ensemble ``k``'s walkers were last moved: restart or reset."""
+        return max([self.last_restart(k)] + [s for s, _ in self.resets[k]])
+
     def due(self, step: int) -> list[int]:
         """The ensembles that fit a surrogate, or try their settled one again, at ``step``."""
         if step <= 0 or step % self.pilot:
@@ -196,12 +206,16 @@ class SurrogateSchedule:
             raise ValueError(f"unknown fit outcome {outcome!r}")
         self.fits[k].append((int(step), outcome))
 
+    def record_reset(self, k: int, step: int, walkers) -> None:
+        """Note that ensemble ``k``'s stray ``walkers`` were moved at ``step``."""
+        self.resets[k].append((int(step), [int(w) for w in walkers]))
+
     @property
     def min_burn(self) -> int:
         """The last step at which an ensemble's kernel changed (0 if none did).
 
         A kernel changes at a fit it uses, at the first fit it does not use (or a drop) after
-        one it did (back to plain steps), and at a restart.
+        one it did (back to plain steps), at a restart and at a reset of strays.
         """
         changed = [
             step
@@ -209,6 +223,7 @@ class SurrogateSchedule:
             for i, (step, outcome) in enumerate(made)
             if outcome == RESTARTED or self.uses(k, i) or (i > 0 and self.uses(k, i - 1))
         ]
+        changed += [step for made in self.resets for step, _ in made]
         return max(changed, default=0)
 
     def replay(

@@ -656,6 +656,76 @@ def test_a_trapped_ensemble_is_restarted_when_no_surrogate_passes_its_trial(monk
     np.testing.assert_allclose(x.std(axis=0), 1.0, atol=0.1)
 
 
+FAR_TRAP = np.array([30.0, 0.0])
+
+
+def one_mode_and_a_far_trap(z: np.ndarray) -> np.ndarray:
+    """N(0, I) and, 30 sd away, a narrow mode (sd 0.05) whose peak is 23 nats below N's."""
+    major = -0.5 * np.sum(z**2, axis=1) - np.log(2 * np.pi)
+    d = z - FAR_TRAP
+    minor = -29.0 - 0.5 * np.sum(d**2, axis=1) / 0.05**2 - np.log(2 * np.pi * 0.05**2)
+    return np.logaddexp(major, minor)
+
+
+def test_stray_walkers_are_moved_onto_their_ensemble_s_draws(tmp_path, monkeypatch):
+    """Walker 5 of ensemble 1 and walker 0 of ensemble 2 start in a far trap, the other 30
+    walkers in the main mode. Ensemble moves cannot bring a lone walker back: a stretch move
+    lands on the line through another walker, at least half way from it (−114 there, against
+    the trap's −25), and a DE step is as long as the bulk's differences. So the run cannot
+    converge. Reset at the first pilot, they sample the mode.
+    """
+    import bayesbrdf.inference.sampling as sampling
+
+    target = one_mode_and_a_far_trap
+    settings = TRAP_SETTINGS
+    starts = _trap_starts()
+    starts[3] = starts[0] + 0.3  # every ensemble in the main mode
+    starts[1, 5] = starts[2, 0] = FAR_TRAP
+    r = sample_ensembles(target, starts, max_steps=3000, **settings)
+    info = r.to_dict()["surrogates"]
+    assert [i["walker_resets"] for i in info] == [[], [[30, [5]]], [[30, [0]]], []]
+    assert all(o != "restarted" for i in info for _, o in i["fits"])
+    assert r.converged and r.burn >= 30
+    x = r.chains.reshape(-1, 2)
+    assert np.all(x[:, 0] < 6.0)
+    se = 1.0 / np.sqrt(r.diagnostics["min_ess_bulk"])
+    np.testing.assert_allclose(x.mean(axis=0), 0.0, atol=5 * se)
+    np.testing.assert_allclose(x.std(axis=0), 1.0, atol=0.1)
+    # without restarts, and with plain steps throughout (every trial failing, as on
+    # specular-red-phenolic), the two walkers never leave
+    with monkeypatch.context() as m:
+        m.setattr(sampling, "MIN_TRIAL_ACCEPTANCE", 2.0)
+        kept = sample_ensembles(target, starts, max_steps=300, **{**settings, "redraw": None})
+    assert not kept.converged
+    assert np.all(kept.chains[[8 + 5, 16], :, 0] > 29.0)
+    # a run stopped after the reset and resumed makes the same draws
+    path = tmp_path / "run.h5"
+    sample_ensembles(target, starts, max_steps=45, backend=path, **settings)
+    resumed = sample_ensembles(
+        target, starts, max_steps=r.n_steps, backend=path, resume=True, **settings
+    )
+    np.testing.assert_array_equal(resumed.chains, r.chains)
+    assert [i["walker_resets"] for i in resumed.to_dict()["surrogates"]] == [
+        i["walker_resets"] for i in info
+    ]
+
+
+def test_strays_are_walkers_that_stay_below_the_bulk_for_the_whole_window():
+    from bayesbrdf.inference.restarts import stray_gap, strays
+
+    rng = np.random.default_rng(2)
+    for n_dim in (2, 12):
+        lp = -0.5 * rng.chisquare(n_dim, size=(75, 32))  # a Gaussian bulk, one walker apart
+        lp[:, 5] -= stray_gap(n_dim) + 2.0 + 0.5 * np.median(rng.chisquare(n_dim, 1000))
+        assert strays(lp, n_dim).tolist() == [5]
+        # a walker below the bulk for most of the window but not all of it is no stray
+        lp[:, 5] = np.where(np.arange(75) == 40, -0.5 * n_dim, lp[:, 5])
+        assert strays(lp, n_dim).size == 0
+    bulk = -0.5 * rng.chisquare(12, size=(75, 32))
+    assert strays(bulk, 12).size == 0
+    assert strays(np.full((75, 32), -np.inf), 12).size == 0
+
+
 def test_stationary_needs_the_draws_to_stay_in_the_earlier_window_s_box():
     from bayesbrdf.inference.restarts import stationary
 
