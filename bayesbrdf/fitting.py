@@ -961,9 +961,10 @@ def _channel_blocks(names: Sequence[str]) -> list[np.ndarray]:
 
 
 #: Optima of the likelihood-only MAP search polished on the whole posterior, and the polish's
-#: iteration caps (L-BFGS-B, then Newton): a climb of thousands of nats needs more than the
-#: search's defaults (on nbrdf:brass, 150 and 8 stopped 660 nats below the optimum).
-N_POLISHED, POLISH_MAXITER, POLISH_NEWTON_STEPS = 2, 500, 30
+#: iteration caps (L-BFGS-B, then Newton): a climb of thousands of nats is Newton's work (on
+#: nbrdf:brass, 150 L-BFGS-B iterations and 8 Newton steps once stopped 660 nats below the
+#: optimum; 20 and up to 30 reach it, as on synthetic:metal-diffraction, in 1-3 s).
+N_POLISHED, POLISH_MAXITER, POLISH_NEWTON_STEPS = 2, 20, 30
 
 
 def _polish(post: LogPosterior, found, bounds: np.ndarray):

@@ -91,7 +91,7 @@ def find_map(
     bounds: np.ndarray,
     n_starts: int = 4,
     required: int = 0,
-    maxiter: int = 150,
+    maxiter: int = 40,
     newton_steps: int = 8,
     blocks: Sequence[np.ndarray] = (),
     max_passes: int = 4,
@@ -104,7 +104,7 @@ def find_map(
     log_post : callable
         Vectorised log posterior in sampler coordinates.
     candidates : numpy.ndarray
-        (C, P) candidate points (e.g. prior draws); the ``n_starts`` best start L-BFGS-B runs.
+        (C, P) candidate points (e.g. prior draws); the ``n_starts`` best start local ascents.
     bounds : numpy.ndarray
         (P, 2) bounds of the support in sampler coordinates (may be infinite).
     n_starts : int
@@ -113,11 +113,14 @@ def find_map(
         The first ``required`` candidates are started too, whatever their value (e.g. a
         start the data suggest, whose basin the best prior draws may all miss).
     maxiter : int
-        Iteration cap per L-BFGS-B run.
+        Iteration cap of the L-BFGS-B run that begins each ascent.
     newton_steps : int
-        Newton iterations (finite-difference Hessian, backtracking) that polish the best
-        optimum: posteriors of thousands of cells are narrow and ill-conditioned, where
-        L-BFGS-B crawls and Newton converges in a few steps.
+        Newton iterations (finite-difference Hessian, backtracking) that end each ascent:
+        posteriors of thousands of cells are narrow and ill-conditioned, where L-BFGS-B
+        crawls and Newton converges in a few steps. On synthetic:metal-diffraction, L-BFGS-B
+        runs of 150 iterations from the five starts ended 9000-110000 nats below the optimum
+        that 8 Newton steps then reached from the best of them; 40 iterations and 8 Newton
+        steps from each start reach a better optimum in half the time.
     blocks : sequence of numpy.ndarray
         Index groups of parameters (e.g. one channel's) for block restarts: from the best
         optimum, each block in turn is replaced by its values in the candidate that scores
@@ -177,13 +180,15 @@ def find_map(
     inner, h = _stencil(bounds)
     found, found_vals = [], []
     for c in chosen:
-        x, v, n = _lbfgs(log_post, candidates[c], inner, h, maxiter)
-        n_eval += n
+        x, _, n = _lbfgs(log_post, candidates[c], inner, h, maxiter)
+        x, v, n_newton = _newton(log_post, x, inner, h, newton_steps)
+        n_eval += n + n_newton
         found.append(x)
         found_vals.append(v)
     optima = np.asarray(found)
     opt_vals = np.asarray(found_vals)
     top = int(np.argmax(opt_vals))
+    # The best gets as many steps again: 8 from a far start can stop short of its optimum.
     optima[top], opt_vals[top], n_newton = _newton(log_post, optima[top], inner, h, newton_steps)
     n_eval += n_newton
     n_moves = 0
@@ -359,6 +364,11 @@ def _block_restarts(
     return z, f, n_moves, n_eval
 
 
+#: Newton stops when a step gains fewer nats than this: far inside the posterior's width (a
+#: parameter 1 sd from the mode costs 0.5 nats).
+NEWTON_TOL = 1e-3
+
+
 def _newton(
     log_post: LogPost, z: np.ndarray, inner: np.ndarray, h: np.ndarray, steps: int
 ) -> tuple[np.ndarray, float, int]:
@@ -369,7 +379,12 @@ def _newton(
         hess = hessian(log_post, z, h)
         n_eval += 2 * z.size * (z.size + 1)
         vals, vecs = np.linalg.eigh(-0.5 * (hess + hess.T))
-        vals = np.maximum(vals, 1e-8 * max(vals.max(), 1e-300))
+        # Saddle-free: |λ|, so a direction of negative curvature is climbed, not jumped along;
+        # the floor is far below the data's condition numbers (in t, kd and F0 have curvatures
+        # ~1e10 beside sigma0's ~1e4: a floor of 1e-8 of the largest cut sigma0's steps to a
+        # third, and Newton crept 140 nats below the mode on synthetic:metal-no-diffraction).
+        vals = np.abs(vals)
+        vals = np.maximum(vals, 1e-14 * max(vals.max(), 1e-300))
         step = vecs @ ((vecs.T @ g) / vals)
         t, improved = 1.0, False
         for _ in range(20):
@@ -386,7 +401,7 @@ def _newton(
         z, f = cand, fc
         f, g = _gradient(log_post, z, h)
         n_eval += 2 * z.size + 1
-        if gain < 1e-6:
+        if gain < NEWTON_TOL:
             break
     return z, f, n_eval
 
