@@ -54,11 +54,16 @@ ensemble's median for 6000 steps, so the run could not converge. A walker is a *
 (:func:`strays`) when even its highest log posterior over the window lies more than
 :func:`stray_gap` below the median of its ensemble's window: over a P-dimensional Gaussian bulk
 the log posterior is ``log p_max − χ²_P / 2``, and the gap is the distance from the median of
-``χ²_P / 2`` to its ``1 − 10⁻⁶`` quantile (13.1 nats for P = 2, 19.7 for P = 12), which a
-walker in the bulk does not stay beyond for a whole window. A stray of a calm ensemble is
-moved onto a draw of the window's other walkers, chosen at random (a generator seeded by the
-run's seed, the ensemble and the step), at most :data:`MAX_RESTARTS` times per ensemble; like
-a restart it ends the burn-in no earlier.
+``χ²_P / 2`` to its ``1 − 10⁻⁴`` quantile (8.5 nats for P = 2, 13.9 for P = 12), which a
+walker in the bulk does not stay beyond for a whole window (in the 49 runs of
+results/nbrdf_convergence.csv kept on 2026-12-18, no window of a converged run's retained
+draws had one, even counting thinned draws). A stray of a calm ensemble is moved onto a draw
+of the window's bulk (a draw of a walker that is no stray, with a log posterior above the
+window's median), chosen at random (a generator seeded by the run's seed, the ensemble and
+the step), at most :data:`MAX_RESTARTS` times per ensemble; like a restart it ends the burn-in
+no earlier. (On nbrdf:pink-fabric, with the draws taken from any other walker and a tail of
+10⁻⁶, one walker was reset twice onto the draws of seven others that sat with it 17–19 nats
+below the median, the cap was reached, and the eight stayed there.)
 """
 
 from collections.abc import Sequence
@@ -72,6 +77,7 @@ __all__ = [
     "LOG_MASS_GAP",
     "MAX_RESTARTS",
     "STRAY_TAIL",
+    "bulk_draws",
     "log_mass",
     "stationary",
     "stray_gap",
@@ -84,7 +90,7 @@ LOG_MASS_GAP = 10.0
 #: Restarts of one ensemble at most (and, separately, resets of its strays).
 MAX_RESTARTS = 2
 #: Tail probability of ``χ²_P / 2`` beyond which a walker's best log posterior makes it a stray.
-STRAY_TAIL = 1e-6
+STRAY_TAIL = 1e-4
 
 
 def log_mass(x: np.ndarray, lp: np.ndarray) -> float:
@@ -217,7 +223,7 @@ def stray_gap(n_dim: int) -> float:
     Examples
     --------
     >>> round(stray_gap(2), 1), round(stray_gap(12), 1)
-    (13.1, 19.7)
+    (8.5, 13.9)
     """
     from scipy.stats import chi2
 
@@ -254,3 +260,14 @@ def strays(lp: np.ndarray, n_dim: int) -> np.ndarray:
     if not np.all(np.isfinite(lp)):
         return np.array([], dtype=int)
     return np.flatnonzero(lp.max(axis=0) < np.median(lp) - stray_gap(n_dim))
+
+
+def bulk_draws(lp: np.ndarray, lost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (step, walker) indices of a window's draws that a stray may be moved onto.
+
+    The draws of the walkers that are no stray (``lost``) whose log posterior lies above the
+    median of the window (``lp``: steps, walkers).
+    """
+    ok = lp >= np.median(lp)
+    ok[:, lost] = False
+    return np.nonzero(ok)

@@ -83,7 +83,7 @@ from bayesbrdf.inference.moves import (
     TRANSITION_WEIGHT,
     emcee_moves,
 )
-from bayesbrdf.inference.restarts import MAX_RESTARTS, stationary, strays, stuck
+from bayesbrdf.inference.restarts import MAX_RESTARTS, bulk_draws, stationary, strays, stuck
 from bayesbrdf.inference.schedule import (
     DROPPED,
     FAILED,
@@ -882,11 +882,11 @@ def sample_ensembles(
                 continue
             schedule.record_reset(k, step, lost)
             if samplers[k].iteration == step:  # replayed: the chain goes on
-                kept = np.setdiff1d(np.arange(n_walk), lost)
+                steps, kept = bulk_draws(lp, lost)
                 rng = np.random.default_rng(np.random.SeedSequence([int(seed), 3, int(step), k]))
+                pick = rng.choice(steps.size, lost.size)
                 walkers = x[-1].copy()
-                rows = rng.integers(0, q, lost.size), rng.choice(kept, lost.size)
-                walkers[lost] = x[rows]
+                walkers[lost] = x[steps[pick], kept[pick]]
                 restarted[k] = walkers
 
     if schedule is not None:  # a resumed run: the fits of the steps it has already made

@@ -711,7 +711,7 @@ def test_stray_walkers_are_moved_onto_their_ensemble_s_draws(tmp_path, monkeypat
 
 
 def test_strays_are_walkers_that_stay_below_the_bulk_for_the_whole_window():
-    from bayesbrdf.inference.restarts import stray_gap, strays
+    from bayesbrdf.inference.restarts import bulk_draws, stray_gap, strays
 
     rng = np.random.default_rng(2)
     for n_dim in (2, 12):
@@ -723,6 +723,11 @@ def test_strays_are_walkers_that_stay_below_the_bulk_for_the_whole_window():
         assert strays(lp, n_dim).size == 0
     bulk = -0.5 * rng.chisquare(12, size=(75, 32))
     assert strays(bulk, 12).size == 0
+    # a stray is moved onto a bulk draw: another walker's, above the window's median
+    bulk[:, 3] -= 40.0
+    steps, walkers = bulk_draws(bulk, strays(bulk, 12))
+    assert 3 not in walkers and steps.size > 0
+    assert np.all(bulk[steps, walkers] >= np.median(bulk))
     assert strays(np.full((75, 32), -np.inf), 12).size == 0
 
 
