@@ -576,12 +576,17 @@ def test_bad_move_settings():
 TRAP = np.array([12.0, 0.0])
 
 
+def _mode_and_a_trap(z: np.ndarray, trap: np.ndarray, log_mass: float) -> np.ndarray:
+    """N(0, I) and a narrow mode (sd 0.05) at ``trap`` holding e^``log_mass`` of the mass."""
+    major = -0.5 * np.sum(z**2, axis=1) - np.log(2 * np.pi)
+    d = z - trap
+    minor = log_mass - 0.5 * np.sum(d**2, axis=1) / 0.05**2 - np.log(2 * np.pi * 0.05**2)
+    return np.logaddexp(major, minor)
+
+
 def one_mode_and_a_trap(z: np.ndarray) -> np.ndarray:
     """N(0, I) and, 12 sd away, a narrow mode (sd 0.05) holding e^-40 of the mass."""
-    major = -0.5 * np.sum(z**2, axis=1) - np.log(2 * np.pi)
-    d = z - TRAP
-    minor = -40.0 - 0.5 * np.sum(d**2, axis=1) / 0.05**2 - np.log(2 * np.pi * 0.05**2)
-    return np.logaddexp(major, minor)
+    return _mode_and_a_trap(z, TRAP, -40.0)
 
 
 def _redraw_near(z, n, rng, w=8):
@@ -661,10 +666,7 @@ FAR_TRAP = np.array([30.0, 0.0])
 
 def one_mode_and_a_far_trap(z: np.ndarray) -> np.ndarray:
     """N(0, I) and, 30 sd away, a narrow mode (sd 0.05) whose peak is 23 nats below N's."""
-    major = -0.5 * np.sum(z**2, axis=1) - np.log(2 * np.pi)
-    d = z - FAR_TRAP
-    minor = -29.0 - 0.5 * np.sum(d**2, axis=1) / 0.05**2 - np.log(2 * np.pi * 0.05**2)
-    return np.logaddexp(major, minor)
+    return _mode_and_a_trap(z, FAR_TRAP, -29.0)
 
 
 def test_stray_walkers_are_moved_onto_their_ensemble_s_draws(tmp_path, monkeypatch):
