@@ -180,9 +180,8 @@ def find_map(
     inner, h = _stencil(bounds)
     found, found_vals = [], []
     for c in chosen:
-        x, _, n = _lbfgs(log_post, candidates[c], inner, h, maxiter)
-        x, v, n_newton = _newton(log_post, x, inner, h, newton_steps)
-        n_eval += n + n_newton
+        x, v, n = _ascent(log_post, candidates[c], inner, h, maxiter, newton_steps)
+        n_eval += n
         found.append(x)
         found_vals.append(v)
     optima = np.asarray(found)
@@ -269,9 +268,8 @@ def _beyond_edge(
     inner, h = _stencil(bounds)
     best_z, best_f = found.z, found.log_post
     for z0 in starts:
-        x, _, n = _lbfgs(log_post, z0, inner, h, maxiter)
-        x, v, n_newton = _newton(log_post, x, inner, h, newton_steps)
-        n_eval += n + n_newton
+        x, v, n = _ascent(log_post, z0, inner, h, maxiter, newton_steps)
+        n_eval += n
         if v > best_f:
             best_z, best_f = x, v
     if best_f == found.log_post:
@@ -284,6 +282,24 @@ def _beyond_edge(
         optima_log_post=np.concatenate([[best_f], found.optima_log_post]),
         n_evaluations=n_eval,
     )
+
+
+def _ascent(
+    log_post: LogPost,
+    z0: np.ndarray,
+    inner: np.ndarray,
+    h: np.ndarray,
+    maxiter: int,
+    newton_steps: int,
+    block: np.ndarray | None = None,
+) -> tuple[np.ndarray, float, int]:
+    """A local ascent: L-BFGS-B from ``z0`` (of ``block`` only), then Newton on every coordinate.
+
+    Returns (z, value, evaluations).
+    """
+    x, _, n = _lbfgs(log_post, z0, inner, h, maxiter, block)
+    x, v, n_newton = _newton(log_post, x, inner, h, newton_steps)
+    return x, v, n + n_newton
 
 
 def _lbfgs(
@@ -353,9 +369,9 @@ def _block_restarts(
             n_eval += len(rows)
             if not np.isfinite(values).any():
                 continue
-            x, _, n = _lbfgs(log_post, rows[int(np.nanargmax(values))], inner, h, maxiter, block)
-            x, v, n_newton = _newton(log_post, x, inner, h, 4)
-            n_eval += n + n_newton
+            best_row = rows[int(np.nanargmax(values))]
+            x, v, n = _ascent(log_post, best_row, inner, h, maxiter, 4, block)
+            n_eval += n
             if v > f + min_gain:
                 z, f, moved = x, v, True
                 n_moves += 1
@@ -381,8 +397,8 @@ def _newton(
         vals, vecs = np.linalg.eigh(-0.5 * (hess + hess.T))
         # Saddle-free: |λ|, so a direction of negative curvature is climbed, not jumped along;
         # the floor is far below the data's condition numbers (in t, kd and F0 have curvatures
-        # ~1e10 beside sigma0's ~1e4: a floor of 1e-8 of the largest cut sigma0's steps to a
-        # third, and Newton crept 140 nats below the mode on synthetic:metal-no-diffraction).
+        # ~1e10 beside sigma0's ~1e4: a floor of 1e-8 of the largest cut sigma0's steps, and
+        # Newton crept 143 nats below the mode on synthetic:metal-no-diffraction).
         vals = np.abs(vals)
         vals = np.maximum(vals, 1e-14 * max(vals.max(), 1e-300))
         step = vecs @ ((vecs.T @ g) / vals)
