@@ -134,7 +134,9 @@ QUICK_MAX_STEPS = 60
 #: The pairs reported in ``delta``, as (a, b) for ``a - b``.
 PAIRS = (("H_lambda", "H_0"), ("H_free", "H_lambda"), ("H_free", "H_0"))
 #: ``cv=`` of :func:`wavelength_test`: ``auto`` (PSIS where every Pareto k is reliable for all
-#: three hypotheses, blocked K-fold otherwise), ``psis`` or ``kfold`` (:mod:`bayesbrdf.cv`).
+#: three hypotheses, blocked K-fold otherwise, unless a gate that does not depend on the
+#: cross-validation already makes the verdict inconclusive), ``psis`` or ``kfold``
+#: (:mod:`bayesbrdf.cv`).
 CV_METHODS = ("auto", "psis", "kfold")
 #: Format of the summary document: 2 added ``cv``, ``kfold``, ``cv_reliable``, the block
 #: standard errors (``se_block``, ``dse_block``, ``dse_pointwise``; ``se``/``dse`` are now the
@@ -1250,6 +1252,41 @@ def _n_blocks_with_data(table: BRDFTable) -> int:
     return n_blocks(cells)
 
 
+def cv_method(cv: str, *, psis_reliable: bool, gated_by: Sequence[str] = ()) -> str:
+    """The cross-validation ``cv`` resolves to: ``"psis"`` or ``"kfold"``.
+
+    ``auto`` is K-fold only where it can change the verdict: PSIS is unreliable for some
+    hypothesis and no gate that K-fold cannot lift (``gated_by``: too few cells, the knee not
+    observed, an unconverged fit) already makes the verdict inconclusive.
+
+    Parameters
+    ----------
+    cv : str
+        One of :data:`CV_METHODS`.
+    psis_reliable : bool
+        Whether every Pareto k of all three hypotheses is at or below its threshold.
+    gated_by : sequence of str
+        Reason codes of the gates that do not depend on the cross-validation.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> from bayesbrdf.wavelength import cv_method
+    >>> cv_method("auto", psis_reliable=False)
+    'kfold'
+    >>> cv_method("auto", psis_reliable=False, gated_by=["not-converged:H_0"])
+    'psis'
+    >>> cv_method("kfold", psis_reliable=True, gated_by=["not-converged:H_0"])
+    'kfold'
+    """
+    if cv == "auto":
+        return "psis" if psis_reliable or gated_by else "kfold"
+    return cv
+
+
 def wavelength_test(
     table: BRDFTable,
     base: ModelSpec,
@@ -1266,7 +1303,10 @@ def wavelength_test(
     Cross-validation (``cv``): ``psis`` is PSIS-LOO on each full fit; ``kfold`` is blocked
     K-fold (:func:`bayesbrdf.cv.kfold`: K refits per hypothesis, each warm-started from its
     full fit, the same folds for all three); ``auto`` is PSIS when every Pareto k of all three
-    is reliable and K-fold otherwise. Either way the paired differences' SEs come from the
+    is reliable and K-fold otherwise, except that it skips K-fold (a warning and
+    ``cv["kfold_skipped_for"]`` say why) when a gate that K-fold cannot lift already makes the
+    verdict inconclusive: too few diffraction cells, the knee outside the observed f range, or
+    an unconverged fit. Either way the paired differences' SEs come from the
     sums over blocks of cells (:func:`compare_hypotheses` with ``groups``), and the ELPDs are
     also compared over the diffraction-shaped cells alone (``delta_diffraction``, reported,
     not used by the verdict). The best hypothesis's standardized residuals by region
@@ -1336,7 +1376,20 @@ def wavelength_test(
         raise WorkFailed(f"the three fits have different observations ({sizes}); cannot pair")
     loo_json = {h: _loo_json(loo[h]) for h in HYPOTHESES}
     psis_ok = all(loo_json[h]["reliable"] for h in HYPOTHESES)
-    method = "psis" if cv == "psis" or (cv == "auto" and psis_ok) else "kfold"
+    det = fits["H_lambda"].dettest
+    n_cells = n_diffraction_cells(det)
+    knee = None
+    if base.channel_amplitudes == "free":
+        knee = knee_check(fits, det)
+    converged = {h: bool(run_info(fits[h].run)["sampling"]["converged"]) for h in HYPOTHESES}
+    # What gates the verdict whatever the cross-validation says (auto skips K-fold then).
+    fixed_gates = [
+        *(["too-few-cells"] if n_cells < AUTO_MIN_CELLS else []),
+        *(["knee-not-observed"] if knee is not None and not knee["in_range"] else []),
+        *(f"not-converged:{h}" for h in HYPOTHESES if not converged[h]),
+    ]
+    method = cv_method(cv, psis_reliable=psis_ok, gated_by=fixed_gates)
+    kfold_skipped = cv == "auto" and method == "psis" and not psis_ok
     groups = obs_blocks(fits["H_lambda"].obs_cells())
     kf = {}
     kfold_wall: dict[str, float] = {}
@@ -1353,19 +1406,13 @@ def wavelength_test(
         elpd_i = {h: loo[h].elpd_i for h in HYPOTHESES}
         cv_reliable = {h: loo_json[h]["reliable"] for h in HYPOTHESES}
     cmp = compare_hypotheses(elpd_i, groups)
-    det = fits["H_lambda"].dettest
     in_diff = _obs_in(fits["H_lambda"], diffraction_cells(det))
     cmp_diff = compare_hypotheses(elpd_i, groups, in_diff) if in_diff.any() else None
-    n_cells = n_diffraction_cells(det)
-    knee = None
-    if base.channel_amplitudes == "free":
-        knee = knee_check(fits, det)
     elpd_values = {h: v["elpd"] for h, v in cmp["elpd"].items()}
     best = max(HYPOTHESES, key=lambda h: elpd_values[h])
     residuals = {h: residual_map(fits[h], h, name, seed=options.seed) for h in HYPOTHESES}
     rms_diff = residuals[best].summary["diffraction"]["all"]["rms"]
     misfit = misfit_summary(residuals)
-    converged = {h: bool(run_info(fits[h].run)["sampling"]["converged"]) for h in HYPOTHESES}
     n_params = {h: len(fits[h].spec.parameter_names) for h in HYPOTHESES}
     ratios, wl_ratios = ratio_summary(fits)
     verdict, reasons = decide(
@@ -1393,6 +1440,12 @@ def wavelength_test(
             )
             + ("; compared by K-fold instead" if method == "kfold" else "")
         )
+    if kfold_skipped:
+        warnings.append(
+            "K-fold skipped: the verdict is gated whatever the cross-validation says ("
+            + ", ".join(fixed_gates)
+            + "); ask for it with cv='kfold'"
+        )
     if method == "kfold" and not all(cv_reliable.values()):
         warnings.append(
             "K-fold refits did not mix for "
@@ -1415,6 +1468,7 @@ def wavelength_test(
         "cv": {
             "requested": cv,
             "method": method,
+            "kfold_skipped_for": fixed_gates if kfold_skipped else [],
             "k": int(k) if method == "kfold" else None,
             "block_shape": list(BLOCK_SHAPE),
             "n_blocks": int(np.unique(groups).size),

@@ -20,6 +20,7 @@ from bayesbrdf.wavelength import (
     HYPOTHESES,
     VERDICTS,
     compare_hypotheses,
+    cv_method,
     decide,
     hypothesis_specs,
     knee_check,
@@ -624,6 +625,30 @@ def test_cv_unreliable_message_names_the_method():
     assert reasons[0]["code"] == "cv-unreliable:H_0" and "K-fold" in reasons[0]["message"]
     _, reasons = decide(*_cmp(elpd), n_cells=500, loo_reliable=bad)
     assert "PSIS-LOO" in reasons[0]["message"]
+
+
+@pytest.mark.parametrize(
+    ("cv", "psis_reliable", "gated_by", "method"),
+    [
+        ("auto", True, [], "psis"),
+        ("auto", False, [], "kfold"),
+        # a gate K-fold cannot lift: the refits would not change the verdict
+        ("auto", False, ["not-converged:H_free"], "psis"),
+        ("auto", False, ["too-few-cells"], "psis"),
+        ("kfold", True, ["not-converged:H_free"], "kfold"),
+        ("psis", False, [], "psis"),
+    ],
+)
+def test_auto_cross_validation_refits_only_where_it_can_change_the_verdict(
+    cv, psis_reliable, gated_by, method
+):
+    assert cv_method(cv, psis_reliable=psis_reliable, gated_by=gated_by) == method
+    # the gates it skips for are the ones decide() applies whatever the ELPDs are
+    elpd = {"H_lambda": 1000.0, "H_0": 0.0, "H_free": 1000.0}
+    converged = {h: f"not-converged:{h}" not in gated_by for h in HYPOTHESES}
+    n_cells = 10 if "too-few-cells" in gated_by else 500
+    verdict, _ = decide(*_cmp(elpd), n_cells=n_cells, converged=converged)
+    assert (verdict == "inconclusive") == bool(gated_by)
 
 
 def test_compare_hypotheses_with_blocks_and_a_subset():

@@ -57,8 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=CV_METHODS,
         default=None,
         help="cross-validation: psis (PSIS-LOO), kfold (blocked K-fold refits) or auto (PSIS "
-        "where every Pareto k <= 0.7, K-fold otherwise) (default auto; psis with --quick and no "
-        "--folds: unconverged fits gate the verdict whatever the cross-validation says)",
+        "where every Pareto k <= 0.7, K-fold otherwise unless an unconverged fit or too few "
+        "diffraction cells gate the verdict anyway) (default auto; psis with --quick and no "
+        "--folds)",
     )
     g.add_argument(
         "--folds",

@@ -4,8 +4,8 @@ The presets' ELPD differences are tens of thousands, so quick fits (60 steps eac
 ``metal-diffraction`` (H_λ true) must come out ``consistent`` and ``wavelength-inconsistent``
 (H_free true, b_R/b_G = 2, b_B/b_G = 0.5) ``inconsistent``. The second is compared by blocked
 K-fold (``--cv kfold --folds 2``: two warm-started refits per hypothesis, the cheapest K-fold
-there is), the first by ``--cv auto --folds 2`` (K-fold if any hypothesis's PSIS is unreliable:
-H_0's is, on this preset, at seed 1).
+there is), the first by ``--cv auto --folds 2``: H_0's PSIS is unreliable on this preset at seed
+1, but quick fits do not converge, so ``auto`` skips the K-fold that could not lift the gate.
 """
 
 import contextlib
@@ -85,9 +85,12 @@ def test_json_keys(consistent):
     for v in s["delta"].values():
         assert set(v) == {"delta", "dse", "dse_pointwise", "dse_block"}
         assert v["dse"] == max(v["dse_pointwise"], v["dse_block"])
-    # auto: PSIS where every Pareto k is reliable, K-fold otherwise
+    # auto: PSIS, since the unconverged fits gate the verdict whatever K-fold would say
     psis_ok = all(s["loo_reliable"].values())
-    assert s["cv"]["requested"] == "auto" and s["cv"]["method"] == ("psis" if psis_ok else "kfold")
+    assert s["cv"]["requested"] == "auto" and s["cv"]["method"] == "psis" and s["kfold"] is None
+    unconverged = [f"not-converged:{h}" for h in HYPS if not s["converged"][h]]
+    assert s["cv"]["kfold_skipped_for"] == ([] if psis_ok else unconverged)
+    assert any(w.startswith("K-fold skipped") for w in s["warnings"]) == (not psis_ok)
     # evidence by region: the diffraction-shaped cells' own comparison and residuals
     assert s["n_obs_diffraction"] > 0 and set(s["delta_diffraction"]) == set(s["delta"])
     best = s["residual_best"]
@@ -138,8 +141,8 @@ def test_wavelength_inconsistent_is_inconsistent_by_elpd_and_gated(inconsistent)
 def test_kfold_on_request(inconsistent):
     """``--cv kfold --folds 2``: two refits per hypothesis, the same folds for all three."""
     s = inconsistent
-    assert s["cv"] == {"requested": "kfold", "method": "kfold", "k": 2, "block_shape": [15, 15],
-                       "n_blocks": s["cv"]["n_blocks"]}  # fmt: skip
+    assert s["cv"] == {"requested": "kfold", "method": "kfold", "kfold_skipped_for": [], "k": 2,
+                       "block_shape": [15, 15], "n_blocks": s["cv"]["n_blocks"]}  # fmt: skip
     assert s["cv"]["n_blocks"] >= 30
     for h in HYPS:
         kf = s["kfold"][h]
