@@ -19,8 +19,9 @@ fine structure are the network's) and writes, under ``results/``:
 
 Resumable: a material whose row was computed by the current commit is skipped (``--redo``
 recomputes it); the files are rewritten after every material. Rows of other commits are kept,
-each with its own commit. Defaults: the twelve materials below, default sampler settings capped
-at ``--max-steps`` per fit, ``--cv auto``. ``BAYESBRDF_DATA`` defaults to ``../shared/data``.
+each with its own commit. Defaults: the twelve materials below, the default sampler settings
+(each fit until converged or ``--max-steps``, default 6000), ``--cv auto``. ``BAYESBRDF_DATA``
+defaults to ``../shared/data``.
 """
 
 import argparse
@@ -171,7 +172,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--materials", nargs="+", help="nbrdf names (default: the twelve above)")
     ap.add_argument("--quick", action="store_true", help="the command's --quick settings")
-    ap.add_argument("--max-steps", type=int, default=600, help="step cap per fit")
+    ap.add_argument(
+        "--max-steps",
+        type=int,
+        default=FitOptions.max_steps,
+        help="step cap per fit (default %(default)s)",
+    )
     ap.add_argument("--cv", choices=CV_METHODS, default="auto")
     ap.add_argument("--specular", choices=SPECULAR_EFFECTS, default="ggx")
     ap.add_argument("--seed", type=int, default=0)
