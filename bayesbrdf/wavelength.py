@@ -45,8 +45,11 @@ compete with the prior draws for the ``n_map_starts`` local optimisations: a see
 only if it is among the best candidates.) H_free's per-channel lobes make its posterior
 multi-modal channel by channel, where H_λ's and H_0's MAPs can be no help (on
 wavelength-inconsistent both have no lobe at all): :func:`~bayesbrdf.fitting.fit_table` gives it
-``n_map_starts_free`` local optimisations (16; 2 in quick mode) and block restarts, one
-channel's parameters at a time.
+block restarts, one channel's parameters at a time. A fit of per-channel lobes on its own gets
+``n_map_starts_free`` local optimisations (16); seeded here, H_free gets ``n_map_starts`` (4;
+:func:`hypothesis_options`), which reach the same optimum as 16 (to 0.01 nats) on
+wavelength-inconsistent at noise 0.1 for seeds 0–6 and on eight reconstructions, in half the
+time (its largest single stage; docs/performance.md).
 """
 
 import math
@@ -1252,6 +1255,27 @@ def _n_blocks_with_data(table: BRDFTable) -> int:
     return n_blocks(cells)
 
 
+def hypothesis_options(options: FitOptions, h: str, *, seeded: bool) -> FitOptions:
+    """The settings of hypothesis ``h``'s fit: ``options``, but for a seeded H_free's MAP starts.
+
+    H_free's MAP search, seeded with the optima of the hypotheses it nests, runs
+    ``n_map_starts`` local optimisations (with its block restarts) instead of
+    ``n_map_starts_free``, whichever is fewer (module docstring, "Starts").
+
+    Examples
+    --------
+    >>> from bayesbrdf.fitting import FitOptions
+    >>> from bayesbrdf.wavelength import hypothesis_options
+    >>> hypothesis_options(FitOptions(), "H_free", seeded=True).n_map_starts_free
+    4
+    >>> hypothesis_options(FitOptions(), "H_free", seeded=False).n_map_starts_free
+    16
+    """
+    if h != "H_free" or not seeded:
+        return options
+    return replace(options, n_map_starts_free=min(options.n_map_starts, options.n_map_starts_free))
+
+
 def cv_method(cv: str, *, psis_reliable: bool, gated_by: Sequence[str] = ()) -> str:
     """The cross-validation ``cv`` resolves to: ``"psis"`` or ``"kfold"``.
 
@@ -1365,7 +1389,11 @@ def wavelength_test(
         starts = [map_parameters(maps[g], specs[g], specs[h]) for g in maps]
         t = time.perf_counter()
         fits[h] = fit_table(
-            table, specs[h], options, starts=starts, progress=_prefixed(progress, h)
+            table,
+            specs[h],
+            hypothesis_options(options, h, seeded=bool(starts)),
+            starts=starts,
+            progress=_prefixed(progress, h),
         )
         loo[h] = compute_loo(fits[h].run)
         wall[h] = time.perf_counter() - t

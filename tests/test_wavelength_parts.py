@@ -22,6 +22,7 @@ from bayesbrdf.wavelength import (
     compare_hypotheses,
     cv_method,
     decide,
+    hypothesis_options,
     hypothesis_specs,
     knee_check,
     lobe_curves,
@@ -649,6 +650,18 @@ def test_auto_cross_validation_refits_only_where_it_can_change_the_verdict(
     n_cells = 10 if "too-few-cells" in gated_by else 500
     verdict, _ = decide(*_cmp(elpd), n_cells=n_cells, converged=converged)
     assert (verdict == "inconclusive") == bool(gated_by)
+
+
+def test_seeded_h_free_runs_as_many_map_starts_as_the_other_hypotheses():
+    from bayesbrdf.fitting import FitOptions
+
+    options = FitOptions(n_map_starts=3, n_map_starts_free=9)
+    assert hypothesis_options(options, "H_free", seeded=True).n_map_starts_free == 3
+    assert hypothesis_options(options, "H_free", seeded=False) == options
+    for h in ("H_lambda", "H_0"):
+        assert hypothesis_options(options, h, seeded=True) == options
+    fewer = FitOptions(n_map_starts=4, n_map_starts_free=2)  # never more than asked for
+    assert hypothesis_options(fewer, "H_free", seeded=True) == fewer
 
 
 def test_compare_hypotheses_with_blocks_and_a_subset():
